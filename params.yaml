@@ -1,0 +1,19 @@
+# Every random choice of the pipeline flows from here. Schema and allowed
+# ranges: stages/params.py (one dataclass per section).
+
+# Frames of the expert video between two reward checkpoints (the paper: 4 and 8).
+# `dvc exp run -S checkpoint_every=8` reruns what depends on it.
+checkpoint_every: 4
+
+# The paper's four demonstration datasets. Maze i of a dataset is
+# gymnasium.make("MiniGrid-RoomsMaze-<N>x<N>-v0").reset(seed=seed*1000000 + i).
+datasets:
+  maze8_1k:   {grid_size: 8,  mazes: 1000,  min_rooms: 1, max_rooms: 2, seed: 1}
+  maze8_10k:  {grid_size: 8,  mazes: 10000, min_rooms: 1, max_rooms: 2, seed: 2}
+  maze16_1k:  {grid_size: 16, mazes: 1000,  min_rooms: 3, max_rooms: 6, seed: 3}
+  maze16_10k: {grid_size: 16, mazes: 10000, min_rooms: 3, max_rooms: 6, seed: 4}
+
+demos:
+  random_prefix: 0    # random actions before the expert's plan (the paper's code used 10)
+  image_mazes: 100    # mazes whose frames get a PNG render in demos.mcap
+  image_tile_px: 8    # pixels per cell of those renders

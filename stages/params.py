@@ -1,0 +1,174 @@
+"""Typed, validated parameters: one dataclass per section of `params.yaml`.
+
+`load_params()` checks the whole file before any stage writes anything: an
+unknown key, a wrong type or an impossible value raises `ParamsError` naming the
+key and what is allowed. Each field's docstring-like `help` says what it does;
+ranges live beside the field (`spec(...)`), cross-field rules in `check()`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from stages.world.maze import max_rooms
+
+
+class ParamsError(ValueError):
+    """A parameter is missing, unknown, of the wrong type or out of range."""
+
+
+def spec(default: Any = dataclasses.MISSING, *, lo=None, hi=None, choices=None, help: str = ""):
+    """A dataclass field with its allowed range (`lo ≤ v ≤ hi`) or `choices`."""
+    meta = {"lo": lo, "hi": hi, "choices": choices, "help": help}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class DatasetParams:
+    """One demonstration dataset: a set of mazes and the expert's video of them."""
+
+    grid_size: int = spec(choices=(8, 16), help="N of the N×N grid (a registered MiniGrid-RoomsMaze-NxN-v0)")
+    mazes: int = spec(lo=1, hi=1_000_000, help="number of mazes (demos) in the video")
+    min_rooms: int = spec(lo=1, help="fewest rooms per maze")
+    max_rooms: int = spec(lo=1, help="most rooms per maze")
+    seed: int = spec(lo=0, hi=2**31 - 1, help="maze i is reset(seed=seed·1e6 + i); also seeds the expert")
+
+    def check(self, where: str) -> None:
+        cap = max_rooms(self.grid_size)
+        if self.max_rooms > cap:
+            raise ParamsError(
+                f"{where}.max_rooms = {self.max_rooms}: at most {cap} rooms fit a {self.grid_size}x{self.grid_size} grid"
+            )
+        if self.min_rooms > self.max_rooms:
+            raise ParamsError(f"{where}.min_rooms = {self.min_rooms} exceeds max_rooms = {self.max_rooms}")
+
+    def maze_seed(self, i: int) -> int:
+        """The gymnasium reset seed of maze i."""
+        return self.seed * 1_000_000 + i
+
+
+@dataclass(frozen=True)
+class DemosParams:
+    """Stage `demos`: the expert's demonstration video of each dataset."""
+
+    random_prefix: int = spec(0, lo=0, hi=1000, help="random actions before the expert's plan (never onto the goal)")
+    image_mazes: int = spec(
+        100, lo=0, help="mazes (from the first) whose frames get a rendered PNG in demos.mcap; keeps the file small"
+    )
+    image_tile_px: int = spec(8, lo=1, hi=64, help="pixels per grid cell of those renders")
+
+
+@dataclass(frozen=True)
+class Params:
+    """The whole `params.yaml`."""
+
+    checkpoint_every: int = spec(4, lo=1, help="frames of the expert video between two reward checkpoints")
+    datasets: dict[str, DatasetParams] = spec({}, help="named demonstration datasets")
+    demos: DemosParams = spec(DemosParams(), help="stage demos")
+
+    def check(self, where: str) -> None:
+        if not self.datasets:
+            raise ParamsError("datasets: at least one dataset is needed")
+        for name in self.datasets:
+            if not name.replace("_", "").replace("-", "").isalnum():
+                raise ParamsError(f"datasets.{name}: names may hold letters, digits, '_' and '-' only")
+
+    def dataset(self, name: str) -> DatasetParams:
+        if name not in self.datasets:
+            raise ParamsError(f"datasets.{name}: no such dataset; known: {sorted(self.datasets)}")
+        return self.datasets[name]
+
+
+def _convert(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        return build(tp, value, where)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ParamsError(f"{where}: expected a mapping, got {type(value).__name__} {value!r}")
+        _, vt = typing.get_args(tp)
+        return {str(k): _convert(v, vt, f"{where}.{k}") for k, v in value.items()}
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ParamsError(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+        (it,) = typing.get_args(tp)
+        return [_convert(v, it, f"{where}[{i}]") for i, v in enumerate(value)]
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        (tp,) = [a for a in args if a is not type(None)]
+        return _convert(value, tp, where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamsError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParamsError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
+        return value
+    if tp in (bool, str):
+        if not isinstance(value, tp):
+            raise ParamsError(f"{where}: expected {tp.__name__}, got {type(value).__name__} {value!r}")
+        return value
+    raise TypeError(f"unsupported parameter type {tp!r} at {where}")
+
+
+def build(cls, raw: Any, where: str):
+    """Instantiate dataclass `cls` from a YAML mapping, validating every field."""
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ParamsError(f"{where}: expected a mapping, got {type(raw).__name__} {raw!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise ParamsError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(fields)}")
+    values = {}
+    for name, f in fields.items():
+        key = f"{where}.{name}" if where else name
+        if name not in raw:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ParamsError(f"{key}: missing (required)")
+            continue
+        v = _convert(raw[name], hints[name], key)
+        lo, hi, choices = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("choices")
+        if choices is not None and v not in choices:
+            raise ParamsError(f"{key} = {v!r}: must be one of {list(choices)}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            rng = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+            raise ParamsError(f"{key} = {v!r}: must be in {rng}")
+        values[name] = v
+    obj = cls(**values)
+    if hasattr(obj, "check"):
+        obj.check(where or "params")
+    return obj
+
+
+def parse_params(raw: Any) -> Params:
+    """Validate an already-loaded mapping (as read from params.yaml)."""
+    return build(Params, raw, "")
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    path = Path(path)
+    if not path.exists():
+        raise ParamsError(f"{path}: parameters file not found")
+    with path.open() as f:
+        try:
+            raw = yaml.safe_load(f)
+        except yaml.YAMLError as e:
+            raise ParamsError(f"{path}: not valid YAML: {e}") from e
+    return parse_params(raw)
