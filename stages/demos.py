@@ -65,7 +65,8 @@ def demonstrate(env: gymnasium.Env, maze_seed: int, expert_rng: np.random.Genera
         observations.append(obs)
     if not terminated or tuple(base.agent_pos) != layout.goal_pos:
         raise DemoError(
-            f"maze seed {maze_seed}: the expert's plan ended at {tuple(base.agent_pos)}, not on the goal {layout.goal_pos}"
+            f"maze seed {maze_seed}: the expert's plan ended at {tuple(base.agent_pos)}, "
+            f"not on the goal {layout.goal_pos}"
         )
     row = dict(
         seed=maze_seed,
@@ -98,7 +99,9 @@ def _demonstrate_range(args) -> list[MazeDemo]:
     ]
 
 
-def generate_demos(dataset: DatasetParams, demos: DemosParams, workers: int = 1, progress: bool = False) -> list[MazeDemo]:
+def generate_demos(
+    dataset: DatasetParams, demos: DemosParams, workers: int = 1, progress: bool = False
+) -> list[MazeDemo]:
     """Demos of mazes 0 … dataset.mazes − 1, in order. Output does not depend on `workers`."""
     tasks = [
         (dataset, demos, s, min(s + MAZES_PER_TASK, dataset.mazes)) for s in range(0, dataset.mazes, MAZES_PER_TASK)
@@ -199,7 +202,10 @@ def main(argv: list[str] | None = None) -> None:
         workers=args.workers,
         progress=True,
     )
-    print(f"{args.dataset}: {summary['mazes']} mazes, {summary['frames']} frames, expert length {summary['expert_length']}")
+    print(
+        f"{args.dataset}: {summary['mazes']} mazes, {summary['frames']} frames, "
+        f"expert length {summary['expert_length']}"
+    )
 
 
 if __name__ == "__main__":

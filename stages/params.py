@@ -46,7 +46,8 @@ class DatasetParams:
         cap = max_rooms(self.grid_size)
         if self.max_rooms > cap:
             raise ParamsError(
-                f"{where}.max_rooms = {self.max_rooms}: at most {cap} rooms fit a {self.grid_size}x{self.grid_size} grid"
+                f"{where}.max_rooms = {self.max_rooms}: "
+                f"at most {cap} rooms fit a {self.grid_size}x{self.grid_size} grid"
             )
         if self.min_rooms > self.max_rooms:
             raise ParamsError(f"{where}.min_rooms = {self.min_rooms} exceeds max_rooms = {self.max_rooms}")
@@ -60,7 +61,7 @@ class DatasetParams:
 class DemosParams:
     """Stage `demos`: the expert's demonstration video of each dataset."""
 
-    random_prefix: int = spec(0, lo=0, hi=1000, help="random actions before the expert's plan (never onto the goal)")
+    random_prefix: int = spec(0, lo=0, hi=50, help="random actions before the expert's plan (never onto the goal)")
     image_mazes: int = spec(
         100, lo=0, help="mazes (from the first) whose frames get a rendered PNG in demos.mcap; keeps the file small"
     )

@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import base64
 import json
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from stages.atomic import atomic_path
@@ -169,13 +170,10 @@ def read_frames(path: Path) -> Frames:
     if table.column_names != expected or b"grid_size" not in (table.schema.metadata or {}):
         raise ValueError(f"{path}: not a frames file; columns {table.column_names}, expected {expected}")
     w = int(table.schema.metadata[b"grid_size"])
-    obs_col = table.column("obs").combine_chunks()
-    sizes = np.diff(obs_col.offsets.to_numpy())
-    if len(obs_col) and not (sizes == w * w * 3).all():
+    obs_col = table.column("obs")
+    if len(obs_col) and pc.any(pc.not_equal(pc.binary_length(obs_col), w * w * 3)).as_py():
         raise ValueError(f"{path}: obs entries must be {w * w * 3} bytes ({w}x{w}x3)")
-    data = np.frombuffer(obs_col.buffers()[2], dtype=np.uint8)
-    start = obs_col.offsets[0].as_py() if len(obs_col) else 0
-    obs = data[start : start + len(obs_col) * w * w * 3].reshape(-1, w, w, 3).copy()
+    obs = np.frombuffer(bytearray(b"".join(obs_col.to_pylist())), dtype=np.uint8).reshape(-1, w, w, 3)
     return Frames(
         index=table.column("index").to_numpy(),
         maze_id=table.column("maze_id").to_numpy(),

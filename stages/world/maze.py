@@ -18,7 +18,7 @@ y down.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -86,7 +86,7 @@ class MazeLayout:
         return grid
 
 
-@lru_cache(maxsize=None)
+@cache
 def room_capacity(w: int, h: int) -> int:
     """Most rooms of at least MIN_ROOM×MIN_ROOM that guillotine cuts fit in a w×h interior."""
     best = 1

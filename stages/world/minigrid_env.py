@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from minigrid.core.constants import IDX_TO_COLOR
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door, Goal
-from minigrid.core.constants import IDX_TO_COLOR
 from minigrid.minigrid_env import MiniGridEnv
 
 from stages.world.maze import COLOR_RED, OBJ_AGENT, MazeLayout, check_rooms, generate_layout

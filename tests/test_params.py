@@ -1,0 +1,93 @@
+"""Bad parameters fail at load, naming the key and the allowed range."""
+
+import copy
+
+import pytest
+import yaml
+
+from stages.params import ParamsError, load_params, parse_params
+
+GOOD = {
+    "checkpoint_every": 4,
+    "datasets": {"maze8": {"grid_size": 8, "mazes": 10, "min_rooms": 1, "max_rooms": 2, "seed": 1}},
+    "demos": {"random_prefix": 0, "image_mazes": 1, "image_tile_px": 4},
+}
+
+
+def with_change(path: str, value):
+    raw = copy.deepcopy(GOOD)
+    *parents, last = path.split(".")
+    node = raw
+    for p in parents:
+        node = node[p]
+    if value is KeyError:
+        del node[last]
+    else:
+        node[last] = value
+    return raw
+
+
+def test_good_params_load():
+    p = parse_params(GOOD)
+    assert p.dataset("maze8").mazes == 10
+    assert p.checkpoint_every == 4
+
+
+def test_repository_params_yaml_is_valid():
+    p = load_params("params.yaml")
+    assert {d.grid_size for d in p.datasets.values()} == {8, 16}
+
+
+@pytest.mark.parametrize(
+    "path, value, message",
+    [
+        ("datasets.maze8.mazes", 0, r"datasets\.maze8\.mazes = 0: must be in \[1, 1000000\]"),
+        ("datasets.maze8.max_rooms", 4, r"datasets\.maze8\.max_rooms = 4: at most 3 rooms fit a 8x8 grid"),
+        ("datasets.maze8.min_rooms", 0, r"datasets\.maze8\.min_rooms = 0: must be in \[1, inf\]"),
+        ("datasets.maze8.grid_size", 12, r"datasets\.maze8\.grid_size = 12: must be one of \[8, 16\]"),
+        ("datasets.maze8.mazes", "ten", r"datasets\.maze8\.mazes: expected an integer, got str 'ten'"),
+        ("datasets.maze8.mazes", 2.5, r"datasets\.maze8\.mazes: expected an integer"),
+        ("datasets.maze8.mazes", True, r"datasets\.maze8\.mazes: expected an integer"),
+        ("datasets.maze8.colour", "red", r"datasets\.maze8: unknown key\(s\) \['colour'\]"),
+        ("datasets.maze8.seed", KeyError, r"datasets\.maze8\.seed: missing \(required\)"),
+        ("datasets", {}, r"datasets: at least one dataset is needed"),
+        ("datasets", [1, 2], r"datasets: expected a mapping"),
+        ("checkpoint_every", 0, r"checkpoint_every = 0: must be in \[1, inf\]"),
+        ("demos.random_prefix", -1, r"demos\.random_prefix = -1: must be in \[0, 50\]"),
+        ("demos.image_tile_px", 0, r"demos\.image_tile_px = 0: must be in \[1, 64\]"),
+        ("demos.speed", 3, r"demos: unknown key\(s\) \['speed'\]"),
+        ("pairs_typo", {}, r"unknown key\(s\) \['pairs_typo'\]"),
+    ],
+)
+def test_bad_params_name_the_key(path, value, message):
+    with pytest.raises(ParamsError, match=message):
+        parse_params(with_change(path, value))
+
+
+def test_min_rooms_above_max_rooms():
+    raw = with_change("datasets.maze8.min_rooms", 2)
+    raw["datasets"]["maze8"]["max_rooms"] = 1
+    with pytest.raises(ParamsError, match=r"datasets\.maze8\.min_rooms = 2 exceeds max_rooms = 1"):
+        parse_params(raw)
+
+
+def test_unknown_dataset_and_files(tmp_path):
+    with pytest.raises(ParamsError, match=r"datasets\.nope: no such dataset; known: \['maze8'\]"):
+        parse_params(GOOD).dataset("nope")
+    with pytest.raises(ParamsError, match="parameters file not found"):
+        load_params(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("datasets: [unclosed\n")
+    with pytest.raises(ParamsError, match="not valid YAML"):
+        load_params(bad)
+
+
+def test_bad_params_write_nothing(tmp_path, monkeypatch):
+    """The stage's main validates before any output exists."""
+    from stages import demos
+
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(with_change("datasets.maze8.max_rooms", 9)))
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ParamsError, match="max_rooms = 9"):
+        demos.main(["maze8"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml"]
