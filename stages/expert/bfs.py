@@ -4,12 +4,13 @@ The state is (x, y, direction, set of open doors). Turning and toggling a door
 cost one step each, as moving does, so a shortest path in this graph is optimal
 in *actions* (the paper's point; its public code searched cells only). We
 compute, for every state of a maze, the number of actions to the goal (`h`) with
-one reverse BFS from all goal states; then an optimal plan walks down `h`,
+one backward BFS from all goal states; then an optimal plan walks down `h`,
 breaking ties among optimal actions with a seeded generator, so demonstrations
 show the many optimal paths of a grid.
 
-numba compiles the graph search: in pure Python it would take tens of ms per
-16×16 maze (≈ 30 000 states), too slow for the 10 000-maze datasets.
+numba compiles the graph search, generating successors (forward) and
+predecessors (backward) on the fly: in pure Python it would take tens of ms per
+16×16 maze (up to 2⁵·16·16·4 ≈ 33 000 states), too slow for 10 000-maze datasets.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from stages.world.maze import DIR_TO_VEC, MazeLayout
 
 # minigrid's action indices.
 LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE, DONE = 0, 1, 2, 3, 4, 5, 6
-#: The actions the expert uses, in this order in the successor table.
+#: The actions the expert uses (the others never change the state of this world).
 EXPERT_ACTIONS = np.array([LEFT, RIGHT, FORWARD, TOGGLE], dtype=np.int64)
 
 CELL_WALL, CELL_FLOOR, CELL_DOOR, CELL_GOAL = 0, 1, 2, 3
@@ -41,86 +42,125 @@ def cell_tables(layout: MazeLayout) -> tuple[np.ndarray, np.ndarray]:
 
 
 def encode_state(size: int, x: int, y: int, direction: int, open_mask: int) -> int:
-    """Index of a state in the tables below."""
+    """Index of a state: ((open_mask · W + y) · W + x) · 4 + direction."""
     return ((open_mask * size + y) * size + x) * 4 + direction
 
 
-@numba.njit(cache=True)
-def _step(kind, door, dir_vec, x, y, d, mask, action):
-    """One minigrid transition of the maze (no-ops included), on plain ints."""
-    if action == 0:
-        return x, y, (d + 3) % 4, mask
-    if action == 1:
-        return x, y, (d + 1) % 4, mask
-    fx, fy = x + dir_vec[d, 0], y + dir_vec[d, 1]
-    k = kind[fx, fy]
-    if action == 2:
-        if k == 1 or k == 3 or (k == 2 and (mask >> door[fx, fy]) & 1):
-            return fx, fy, d, mask
-        return x, y, d, mask
-    if action == 5 and k == 2:
-        return x, y, d, mask ^ (1 << door[fx, fy])
-    return x, y, d, mask
+def decode_state(size: int, s: int) -> tuple[tuple[int, int], int, int]:
+    """(pos, direction, open_mask) of a state index."""
+    d, rest = s % 4, s // 4
+    x, rest = rest % size, rest // size
+    return (x, rest % size), d, rest // size
+
+
+def goal_states(size: int, gx: int, gy: int, num_doors: int) -> np.ndarray:
+    """Every state with the agent on the goal cell (any direction, any doors open)."""
+    return np.array(
+        [encode_state(size, gx, gy, d, m) for m in range(1 << num_doors) for d in range(4)], dtype=np.int64
+    )
 
 
 @numba.njit(cache=True)
-def _successor_table(kind, door, dir_vec, num_doors, actions):
-    """int32[S, A]: the state each expert action leads to (S = 2^D · W · W · 4)."""
+def _passable(kind, door, x, y, mask):
+    """Can the agent stand on (x, y)? Floor, goal, or a door open in `mask`."""
+    k = kind[x, y]
+    return k == CELL_FLOOR or k == CELL_GOAL or (k == CELL_DOOR and (mask >> door[x, y]) & 1 == 1)
+
+
+@numba.njit(cache=True)
+def _successors(kind, door, s, out):
+    """Fill out[0:4] with the states EXPERT_ACTIONS lead to from s (s itself for a no-op)."""
+    size = kind.shape[0]
+    d, rest = s % 4, s // 4
+    x, rest = rest % size, rest // size
+    y, mask = rest % size, rest // size
+    base = s - d
+    out[0] = base + (d + 3) % 4  # left
+    out[1] = base + (d + 1) % 4  # right
+    fx, fy = x + DIR_TO_VEC[d, 0], y + DIR_TO_VEC[d, 1]
+    out[2] = s + ((fy - y) * size + (fx - x)) * 4 if _passable(kind, door, fx, fy, mask) else s  # forward
+    if kind[fx, fy] == CELL_DOOR:  # toggle
+        out[3] = s + ((mask ^ (1 << door[fx, fy])) - mask) * size * size * 4
+    else:
+        out[3] = s
+
+
+@numba.njit(cache=True)
+def _predecessors(kind, door, s, out):
+    """Fill out[0:n] with the non-terminal states one expert action leads from to s; return n."""
+    size = kind.shape[0]
+    d, rest = s % 4, s // 4
+    x, rest = rest % size, rest // size
+    y, mask = rest % size, rest // size
+    n = 0
+    here = kind[x, y] != CELL_GOAL  # turning or toggling on the goal never happens: it ends the episode
+    base = s - d
+    if here:
+        out[0] = base + (d + 1) % 4  # came by turning left
+        out[1] = base + (d + 3) % 4  # came by turning right
+        n = 2
+    bx, by = x - DIR_TO_VEC[d, 0], y - DIR_TO_VEC[d, 1]  # came forward from behind
+    if kind[bx, by] != CELL_GOAL and _passable(kind, door, bx, by, mask):
+        out[n] = s + ((by - y) * size + (bx - x)) * 4
+        n += 1
+    fx, fy = x + DIR_TO_VEC[d, 0], y + DIR_TO_VEC[d, 1]
+    if here and kind[fx, fy] == CELL_DOOR:  # came by toggling the door in front
+        out[n] = s + ((mask ^ (1 << door[fx, fy])) - mask) * size * size * 4
+        n += 1
+    return n
+
+
+@numba.njit(cache=True)
+def _bfs(kind, door, num_doors, sources, backward, max_depth):
+    """int32[S]: fewest actions from any source (forward) or to any source (backward).
+
+    States farther than `max_depth` stay UNREACHABLE (the search stops there).
+    """
     size = kind.shape[0]
     num_states = (1 << num_doors) * size * size * 4
-    succ = np.empty((num_states, actions.shape[0]), dtype=np.int32)
-    for mask in range(1 << num_doors):
-        for y in range(size):
-            for x in range(size):
-                for d in range(4):
-                    s = ((mask * size + y) * size + x) * 4 + d
-                    for i in range(actions.shape[0]):
-                        if kind[x, y] == 0 or kind[x, y] == 3:
-                            succ[s, i] = s  # walls are never entered; the goal ends the episode
-                        else:
-                            nx, ny, nd, nm = _step(kind, door, dir_vec, x, y, d, mask, actions[i])
-                            succ[s, i] = ((nm * size + ny) * size + nx) * 4 + nd
-    return succ
-
-
-@numba.njit(cache=True)
-def _distance_to_goal(succ, goal_states, unreachable):
-    """int32[S]: fewest actions from each state to any goal state (reverse BFS)."""
-    num_states, num_actions = succ.shape
-    # Reverse edges in CSR form.
-    count = np.zeros(num_states + 1, dtype=np.int64)
-    for s in range(num_states):
-        for i in range(num_actions):
-            t = succ[s, i]
-            if t != s:
-                count[t + 1] += 1
-    for s in range(num_states):
-        count[s + 1] += count[s]
-    fill = count[:-1].copy()
-    preds = np.empty(count[-1], dtype=np.int32)
-    for s in range(num_states):
-        for i in range(num_actions):
-            t = succ[s, i]
-            if t != s:
-                preds[fill[t]] = s
-                fill[t] += 1
-    h = np.full(num_states, unreachable, dtype=np.int32)
-    queue = np.empty(num_states, dtype=np.int32)
+    unreachable = np.iinfo(np.int32).max
+    dist = np.full(num_states, unreachable, dtype=np.int32)
+    queue = np.empty(num_states, dtype=np.int64)
+    nxt = np.empty(4, dtype=np.int64)
     head, tail = 0, 0
-    for g in goal_states:
-        h[g] = 0
-        queue[tail] = g
-        tail += 1
+    for s in sources:
+        if dist[s] == unreachable:
+            dist[s] = 0
+            queue[tail] = s
+            tail += 1
     while head < tail:
-        t = queue[head]
+        s = queue[head]
         head += 1
-        for j in range(count[t], count[t + 1]):
-            s = preds[j]
-            if h[s] == unreachable:
-                h[s] = h[t] + 1
-                queue[tail] = s
+        if dist[s] >= max_depth:
+            break  # FIFO order: every later state is at least this far
+        if backward:
+            n = _predecessors(kind, door, s, nxt)
+        else:
+            if kind[(s // 4) % size, (s // (4 * size)) % size] == CELL_GOAL:
+                continue  # the episode ends on the goal
+            _successors(kind, door, s, nxt)
+            n = 4
+        for i in range(n):
+            t = nxt[i]
+            if dist[t] == unreachable:
+                dist[t] = dist[s] + 1
+                queue[tail] = t
                 tail += 1
-    return h
+    return dist
+
+
+def _num_doors(door: np.ndarray) -> int:
+    return int(door.max()) + 1 if (door >= 0).any() else 0
+
+
+def distances_to(kind: np.ndarray, door: np.ndarray, targets, max_depth: int = UNREACHABLE) -> np.ndarray:
+    """int32[S]: fewest expert actions from each state to any of `targets` (UNREACHABLE beyond max_depth)."""
+    return _bfs(kind, door, _num_doors(door), np.asarray(targets, dtype=np.int64), True, max_depth)
+
+
+def distances_from(kind: np.ndarray, door: np.ndarray, sources, max_depth: int = UNREACHABLE) -> np.ndarray:
+    """int32[S]: fewest expert actions from any of `sources` to each state (UNREACHABLE beyond max_depth)."""
+    return _bfs(kind, door, _num_doors(door), np.asarray(sources, dtype=np.int64), False, max_depth)
 
 
 class MazeSolver:
@@ -129,22 +169,23 @@ class MazeSolver:
     def __init__(self, layout: MazeLayout):
         self.layout = layout
         self.size = layout.size
-        self.num_doors = len(layout.doors)
         self.kind, self.door = cell_tables(layout)
-        self.succ = _successor_table(self.kind, self.door, DIR_TO_VEC, self.num_doors, EXPERT_ACTIONS)
         gx, gy = layout.goal_pos
-        goals = np.array(
-            [encode_state(self.size, gx, gy, d, m) for m in range(1 << self.num_doors) for d in range(4)],
-            dtype=np.int64,
-        )
-        self.h = _distance_to_goal(self.succ, goals, UNREACHABLE)
+        self.h = distances_to(self.kind, self.door, goal_states(self.size, gx, gy, len(layout.doors)))
+        self._next = np.empty(4, dtype=np.int64)
 
     @staticmethod
     def warm_up() -> None:
         """Compile the numba kernels (or load them from numba's cache)."""
         from stages.world.maze import generate_layout
 
-        MazeSolver(generate_layout(np.random.default_rng(0), 8, 1, 2))
+        solver = MazeSolver(generate_layout(np.random.default_rng(0), 8, 1, 2))
+        solver.successors(0)
+
+    def successors(self, s: int) -> np.ndarray:
+        """int64[4]: the states EXPERT_ACTIONS lead to from state s."""
+        _successors(self.kind, self.door, s, self._next)
+        return self._next.copy()
 
     def state(self, pos: tuple[int, int], direction: int, open_mask: int = 0) -> int:
         return encode_state(self.size, int(pos[0]), int(pos[1]), int(direction), int(open_mask))
@@ -160,10 +201,11 @@ class MazeSolver:
             raise RuntimeError(f"goal {self.layout.goal_pos} unreachable from {tuple(pos)}, dir {direction}")
         plan: list[int] = []
         while self.h[s] > 0:
-            best = np.flatnonzero(self.h[self.succ[s]] == self.h[s] - 1)
+            succ = self.successors(s)
+            best = np.flatnonzero(self.h[succ] == self.h[s] - 1)
             i = best[0] if len(best) == 1 else best[int(rng.integers(len(best)))]
             plan.append(int(EXPERT_ACTIONS[i]))
-            s = int(self.succ[s, i])
+            s = int(succ[i])
         return plan
 
     def random_prefix(self, rng: np.random.Generator, pos, direction: int, length: int):
@@ -174,11 +216,9 @@ class MazeSolver:
         s = self.state(pos, direction, 0)
         actions: list[int] = []
         for _ in range(length):
-            allowed = [i for i in range(len(EXPERT_ACTIONS)) if self.h[self.succ[s, i]] != 0]
+            succ = self.successors(s)
+            allowed = np.flatnonzero(self.h[succ] != 0)
             i = allowed[int(rng.integers(len(allowed)))]
             actions.append(int(EXPERT_ACTIONS[i]))
-            s = int(self.succ[s, i])
-        d, rest = s % 4, s // 4
-        x, rest = rest % self.size, rest // self.size
-        y, mask = rest % self.size, rest // self.size
-        return actions, ((x, y), d, mask)
+            s = int(succ[i])
+        return actions, decode_state(self.size, s)
