@@ -17,3 +17,12 @@ demos:
   random_prefix: 0    # random actions before the expert's plan (the paper's code used 10)
   image_mazes: 100    # mazes whose frames get a PNG render in demos.mcap
   image_tile_px: 8    # pixels per cell of those renders
+
+pairs:
+  sizes: {train: 500000, val: 100000, test: 100000}   # the paper's
+  buckets: [[0], [1], [2], [3, 4], [5, 10]]           # time-difference classes: [d] or [lo, hi]
+  cross_maze: true      # pairs may straddle consecutive mazes (the paper's flattened video)
+  split: maze           # maze: train/val/test from disjoint mazes; video: all from one video (the paper)
+  fractions: {train: 0.8, val: 0.1, test: 0.1}        # maze shares of the splits (split: maze)
+  shard_rows: 100000    # rows per Parquet shard
+  seed: 0

@@ -8,6 +8,7 @@ ranges live beside the field (`spec(...)`), cross-field rules in `check()`.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -28,7 +29,7 @@ def spec(default: Any = dataclasses.MISSING, *, lo=None, hi=None, choices=None, 
     """A dataclass field with its allowed range (`lo ≤ v ≤ hi`) or `choices`."""
     meta = {"lo": lo, "hi": hi, "choices": choices, "help": help}
     if isinstance(default, (list, dict)):
-        return field(default_factory=lambda: default, metadata=meta)
+        return field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
     return field(default=default, metadata=meta)
 
 
@@ -69,12 +70,69 @@ class DemosParams:
 
 
 @dataclass(frozen=True)
+class SplitSizes:
+    """Frame pairs per split (the paper: 500 000 / 100 000 / 100 000)."""
+
+    train: int = spec(500_000, lo=1, hi=100_000_000, help="training pairs")
+    val: int = spec(100_000, lo=1, hi=100_000_000, help="validation pairs")
+    test: int = spec(100_000, lo=1, hi=100_000_000, help="test pairs")
+
+
+@dataclass(frozen=True)
+class SplitFractions:
+    """Share of the mazes (a contiguous block of the video each) per split, for `split: maze`."""
+
+    train: float = spec(0.8, lo=0.0, hi=1.0, help="fraction of mazes for training pairs")
+    val: float = spec(0.1, lo=0.0, hi=1.0, help="fraction of mazes for validation pairs")
+    test: float = spec(0.1, lo=0.0, hi=1.0, help="fraction of mazes for test pairs")
+
+    def check(self, where: str) -> None:
+        total = self.train + self.val + self.test
+        if abs(total - 1.0) > 1e-9:
+            raise ParamsError(f"{where}: train + val + test = {total:g}, must sum to 1")
+
+
+@dataclass(frozen=True)
+class PairsParams:
+    """Stage `pairs`: frame pairs of the expert video labelled by time-difference bucket."""
+
+    sizes: SplitSizes = spec(SplitSizes(), help="pairs per split")
+    buckets: list[list[int]] = spec(
+        [[0], [1], [2], [3, 4], [5, 10]], help="time-difference buckets: [d] or [lo, hi] (inclusive), ascending"
+    )
+    cross_maze: bool = spec(True, help="may a pair straddle consecutive mazes (the paper's flattened video)?")
+    split: str = spec("maze", choices=("maze", "video"), help="maze: disjoint mazes per split; video: one video")
+    fractions: SplitFractions = spec(SplitFractions(), help="maze shares of the splits (split: maze)")
+    shard_rows: int = spec(100_000, lo=1000, hi=10_000_000, help="rows per Parquet shard")
+    seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the sampling")
+
+    def check(self, where: str) -> None:
+        if not self.buckets:
+            raise ParamsError(f"{where}.buckets: at least one bucket is needed")
+        previous = -1
+        for i, b in enumerate(self.buckets):
+            if len(b) not in (1, 2) or b[0] < 0 or b[-1] < b[0]:
+                raise ParamsError(f"{where}.buckets[{i}] = {b}: must be [d] or [lo, hi] with 0 <= lo <= hi")
+            if b[0] <= previous:
+                raise ParamsError(
+                    f"{where}.buckets[{i}] = {b}: overlaps or precedes the bucket before it (buckets ascend, disjoint)"
+                )
+            previous = b[-1]
+
+    @property
+    def bucket_ranges(self) -> list[tuple[int, int]]:
+        """Each bucket as an inclusive (lo, hi)."""
+        return [(b[0], b[-1]) for b in self.buckets]
+
+
+@dataclass(frozen=True)
 class Params:
     """The whole `params.yaml`."""
 
     checkpoint_every: int = spec(4, lo=1, help="frames of the expert video between two reward checkpoints")
     datasets: dict[str, DatasetParams] = spec({}, help="named demonstration datasets")
     demos: DemosParams = spec(DemosParams(), help="stage demos")
+    pairs: PairsParams = spec(PairsParams(), help="stage pairs")
 
     def check(self, where: str) -> None:
         if not self.datasets:

@@ -49,6 +49,8 @@ class Column:
         """JSON-schema type of the column in MCAP messages (binary → base64 text)."""
         if pa.types.is_integer(self.arrow):
             t = {"type": "integer"}
+        elif pa.types.is_boolean(self.arrow):
+            t = {"type": "boolean"}
         elif pa.types.is_binary(self.arrow):
             t = {"type": "string", "contentEncoding": "base64"}
         else:
@@ -82,6 +84,16 @@ MAZE_COLUMNS: tuple[Column, ...] = (
     Column("prefix_length", pa.int16(), "random actions before the expert's plan"),
     Column("expert_length", pa.int32(), "actions in the expert's optimal plan (after the prefix)"),
     Column("first_frame", pa.int64(), "index of the maze's first frame in frames.parquet"),
+)
+
+PAIR_COLUMNS: tuple[Column, ...] = (
+    Column("a", pa.int64(), "first frame: index into frames.parquet"),
+    Column("b", pa.int64(), "second frame: index into frames.parquet, b >= a"),
+    Column("dt", pa.int16(), "time difference b - a, in frames"),
+    Column("bucket", pa.int8(), "index of dt's bucket in pairs.buckets (the class label)"),
+    Column("same_maze", pa.bool_(), "both frames from one maze (else the pair straddles a maze boundary)"),
+    Column("maze_a", pa.int32(), "maze of frame a"),
+    Column("maze_b", pa.int32(), "maze of frame b"),
 )
 
 

@@ -5,44 +5,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from minigrid_search import shortest_path_to_goal
 
 from stages.expert import MazeSolver
 from stages.expert.bfs import UNREACHABLE
 from stages.world.minigrid_env import RoomsMazeEnv
-
-
-def minigrid_shortest_path(env: RoomsMazeEnv) -> int:
-    """Fewest actions to the goal by BFS over minigrid's own `step`, all 7 actions.
-
-    States are restored into the env by hand (agent pose, door states), so this
-    shares nothing with the expert but the maze.
-    """
-    doors = [env.grid.get(int(x), int(y)) for x, y in env.layout.doors]
-
-    def restore(state):
-        (pos, d, opened) = state
-        env.agent_pos, env.agent_dir, env.step_count = pos, d, 0
-        for door, is_open in zip(doors, opened):
-            door.is_open = is_open
-
-    start = (tuple(env.agent_pos), env.agent_dir, tuple(d.is_open for d in doors))
-    seen, frontier, depth = {start}, [start], 0
-    while frontier:
-        depth += 1
-        nxt = []
-        for state in frontier:
-            for action in range(7):
-                restore(state)
-                _, _, terminated, _, _ = env.step(action)
-                if terminated:
-                    restore(start)
-                    return depth
-                new = (tuple(env.agent_pos), env.agent_dir, tuple(d.is_open for d in doors))
-                if new not in seen:
-                    seen.add(new)
-                    nxt.append(new)
-        frontier = nxt
-    raise AssertionError("goal unreachable")
 
 
 def replay(env: RoomsMazeEnv, actions) -> bool:
@@ -65,7 +32,7 @@ def test_expert_plan_is_optimal_and_reaches_goal(seed, world, tie_seed):
     env.reset(seed=seed)
     solver = MazeSolver(env.layout)
     plan = solver.plan(np.random.default_rng(tie_seed), env.agent_pos, env.agent_dir)
-    assert len(plan) == solver.distance(env.agent_pos, env.agent_dir) == minigrid_shortest_path(env)
+    assert len(plan) == solver.distance(env.agent_pos, env.agent_dir) == shortest_path_to_goal(env)
     assert replay(env, plan)
 
 
@@ -85,7 +52,7 @@ def test_random_prefix_never_touches_goal_and_demo_still_optimal(seed, prefix):
     opened = sum(1 << k for k, (x, y) in enumerate(env.layout.doors) if env.grid.get(int(x), int(y)).is_open)
     assert opened == mask
     plan = solver.plan(rng, pos, d, mask)
-    assert len(plan) == minigrid_shortest_path(env)
+    assert len(plan) == shortest_path_to_goal(env)
     assert replay(env, plan)
 
 

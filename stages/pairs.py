@@ -1,0 +1,233 @@
+"""Stage `pairs`: frame pairs of the expert video, labelled by time-difference bucket.
+
+The paper's §4.1 sampling, in its order, vectorised: for each pair draw a bucket
+uniformly from `pairs.buckets`, a time difference dt uniformly within it, a
+video (each split has one), then uniformly one of the pairs of that video that
+are dt frames apart. With `cross_maze: false` only pairs inside one maze count.
+
+`split: maze` (default) gives train, val and test disjoint mazes: each split is a
+contiguous block of the video (by `pairs.fractions`), so test accuracy measures
+generalisation to unseen mazes and `dt = b − a` holds in video indices. `split:
+video` draws all three from the whole video, the paper's single-video setting.
+
+    python -m stages.pairs maze16_10k            # what `dvc repro` runs
+
+Writes `data/pairs/<dataset>/{train,val,test}/part-NNNN.parquet` (columns:
+records.PAIR_COLUMNS) and `reports/pairs/<dataset>.json`, with the accuracy of
+the dynamics-aware oracle (stages/expert/oracle.py): the ceiling for any
+frame-pair classifier.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from stages.atomic import atomic_dir, write_json
+from stages.expert.oracle import PairOracle
+from stages.params import DatasetParams, PairsParams, ParamsError, load_params
+from stages.records import PAIR_COLUMNS, PARQUET_OPTS, Frames, arrow_schema, read_frames
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class PairSplit:
+    """The pairs of one split as numpy arrays (columns: records.PAIR_COLUMNS)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    dt: np.ndarray
+    bucket: np.ndarray
+    same_maze: np.ndarray
+    maze_a: np.ndarray
+    maze_b: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+
+@dataclass(frozen=True)
+class VideoRange:
+    """The part of the video a split samples from: frames [lo, hi) = mazes [maze_lo, maze_hi)."""
+
+    lo: int
+    hi: int
+    maze_lo: int
+    maze_hi: int
+
+
+def split_ranges(first_frame: np.ndarray, num_frames: int, pairs: PairsParams) -> dict[str, VideoRange]:
+    """Which frames each split draws from; raises ParamsError if a split gets no maze."""
+    k = len(first_frame)
+    bounds = np.append(first_frame, num_frames)
+    if pairs.split == "video":
+        return {s: VideoRange(0, num_frames, 0, k) for s in SPLITS}
+    n_train = round(k * pairs.fractions.train)
+    n_val = round(k * pairs.fractions.val)
+    counts = {"train": n_train, "val": n_val, "test": k - n_train - n_val}
+    ranges, start = {}, 0
+    for s in SPLITS:
+        if counts[s] < 1:
+            raise ParamsError(
+                f"pairs.fractions.{s} = {getattr(pairs.fractions, s)}: leaves no maze of {k} for the {s} split"
+            )
+        end = start + counts[s]
+        ranges[s] = VideoRange(int(bounds[start]), int(bounds[end]), start, end)
+        start = end
+    return ranges
+
+
+def sample_pairs(
+    rng: np.random.Generator, maze_id: np.ndarray, video: VideoRange, n: int, pairs: PairsParams, split: str
+) -> PairSplit:
+    """n pairs from frames [video.lo, video.hi), by the paper's procedure."""
+    ranges = np.array(pairs.bucket_ranges)
+    lo, width = ranges[:, 0], ranges[:, 1] - ranges[:, 0] + 1
+    # Candidate first frames for every possible dt (at most a few dozen values).
+    candidates = {}
+    for k, (b_lo, b_hi) in enumerate(pairs.bucket_ranges):
+        for dt in range(b_lo, b_hi + 1):
+            a = np.arange(video.lo, max(video.hi - dt, video.lo), dtype=np.int64)
+            if not pairs.cross_maze:
+                a = a[maze_id[a] == maze_id[a + dt]]
+            if len(a) == 0:
+                longest = video.hi - video.lo
+                if not pairs.cross_maze:
+                    longest = int(np.bincount(maze_id[video.lo : video.hi]).max())
+                raise ParamsError(
+                    f"pairs.buckets[{k}] = {pairs.buckets[k]}: no pair of the {split} split is {dt} frames apart "
+                    f"(its longest {'video' if pairs.cross_maze else 'maze'} has {longest} frames)"
+                )
+            candidates[dt] = a
+    bucket = rng.integers(len(lo), size=n)
+    dt = lo[bucket] + np.floor(rng.random(n) * width[bucket]).astype(np.int64)
+    u = rng.random(n)
+    a = np.empty(n, dtype=np.int64)
+    for value, cand in candidates.items():
+        sel = dt == value
+        a[sel] = cand[np.floor(u[sel] * len(cand)).astype(np.int64)]
+    b = a + dt
+    return PairSplit(
+        a=a,
+        b=b,
+        dt=dt.astype(np.int16),
+        bucket=bucket.astype(np.int8),
+        same_maze=maze_id[a] == maze_id[b],
+        maze_a=maze_id[a].astype(np.int32),
+        maze_b=maze_id[b].astype(np.int32),
+    )
+
+
+def write_split(directory: Path, split: PairSplit, shard_rows: int) -> None:
+    directory.mkdir(parents=True)
+    schema = arrow_schema(PAIR_COLUMNS)
+    for part, start in enumerate(range(0, len(split), shard_rows)):
+        rows = slice(start, start + shard_rows)
+        table = pa.Table.from_arrays(
+            [pa.array(getattr(split, c.name)[rows], c.arrow) for c in PAIR_COLUMNS], schema=schema
+        )
+        pq.write_table(table, directory / f"part-{part:04d}.parquet", **PARQUET_OPTS)
+
+
+def read_pairs(split_dir: str | Path, num_frames: int | None = None) -> PairSplit:
+    """All shards of one split, in order. With `num_frames`, check every index exists."""
+    split_dir = Path(split_dir)
+    shards = sorted(split_dir.glob("part-*.parquet"))
+    if not shards:
+        raise FileNotFoundError(f"{split_dir}: no pair shards (part-*.parquet); run the pairs stage first")
+    expected = [c.name for c in PAIR_COLUMNS]
+    tables = []
+    for shard in shards:
+        table = pq.read_table(shard)
+        if table.column_names != expected:
+            raise ValueError(f"{shard}: not a pair shard; columns {table.column_names}, expected {expected}")
+        if num_frames is not None and len(table):
+            top = max(pa.compute.max(table["a"]).as_py(), pa.compute.max(table["b"]).as_py())
+            if top >= num_frames or pa.compute.min(table["a"]).as_py() < 0:
+                raise ValueError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
+        tables.append(table)
+    table = pa.concat_tables(tables)
+    return PairSplit(**{c: table[c].to_numpy() for c in expected})
+
+
+def describe(split: PairSplit, video: VideoRange, pairs: PairsParams, oracle_hit: np.ndarray) -> dict:
+    labels = ["-".join(map(str, b)) for b in pairs.buckets]
+    hist = np.bincount(split.bucket, minlength=len(labels))
+    cross = np.bincount(split.bucket[~split.same_maze], minlength=len(labels))
+    same = split.same_maze
+
+    def acc(sel):
+        return round(float(oracle_hit[sel].mean()), 4) if sel.any() else None
+
+    return {
+        "rows": len(split),
+        "mazes": video.maze_hi - video.maze_lo,
+        "frames": video.hi - video.lo,
+        "distinct_pairs": int(len(np.unique(split.a * (video.hi + 1) + split.b))),
+        "buckets": {lab: int(c) for lab, c in zip(labels, hist)},
+        "cross_maze_fraction": {lab: round(float(c / max(h, 1)), 4) for lab, c, h in zip(labels, cross, hist)},
+        "oracle_accuracy": {"all": acc(np.ones_like(same)), "within_maze": acc(same), "cross_maze": acc(~same)},
+    }
+
+
+def run_pairs(dataset: DatasetParams, pairs: PairsParams, frames_path: Path, out_dir: Path, report_path: Path) -> dict:
+    """The whole stage for one dataset; returns the report written to `report_path`."""
+    frames: Frames = read_frames(frames_path)
+    first_frame = np.flatnonzero(frames.t == 0)
+    ranges = split_ranges(first_frame, len(frames), pairs)
+    sampled = {
+        s: sample_pairs(
+            np.random.default_rng([pairs.seed, dataset.seed, i]),
+            frames.maze_id,
+            ranges[s],
+            getattr(pairs.sizes, s),
+            pairs,
+            s,
+        )
+        for i, s in enumerate(SPLITS)
+    }
+    oracle = PairOracle(frames, first_frame, pairs.bucket_ranges)
+    train = sampled["train"]
+    oracle.fit(train.a, train.b, train.bucket, train.same_maze)
+    report = {
+        "split": pairs.split,
+        "cross_maze": pairs.cross_maze,
+        "buckets": ["-".join(map(str, b)) for b in pairs.buckets],
+    }
+    for s, split in sampled.items():
+        hit = oracle.predict(split.a, split.b, split.same_maze) == split.bucket
+        report[s] = describe(split, ranges[s], pairs, hit)
+    with atomic_dir(out_dir) as tmp:
+        for s, split in sampled.items():
+            write_split(tmp / s, split, pairs.shard_rows)
+    write_json(report_path, report)
+    return report
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
+    parser.add_argument("--params", default="params.yaml")
+    args = parser.parse_args(argv)
+    params = load_params(args.params)
+    dataset = params.dataset(args.dataset)
+    report = run_pairs(
+        dataset,
+        params.pairs,
+        Path("data/demos") / args.dataset / "frames.parquet",
+        Path("data/pairs") / args.dataset,
+        Path("reports/pairs") / f"{args.dataset}.json",
+    )
+    for s in SPLITS:
+        r = report[s]
+        print(f"{args.dataset} {s}: {r['rows']} pairs over {r['mazes']} mazes, oracle {r['oracle_accuracy']}")
+
+
+if __name__ == "__main__":
+    main()
