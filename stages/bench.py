@@ -4,6 +4,7 @@ Each benchmark prints its figures and the median over repeats (this machine
 is noisy). Long runs belong here, not in the test suite.
 
     demos   mazes per second of the demos stage (plan + minigrid replay), per grid size
+    pairs   seconds to sample, label (oracle) and write 700k pairs of a 16×16 ×10 000 video
 """
 
 from __future__ import annotations
@@ -35,7 +36,31 @@ def bench_demos(repeats: int, mazes: int, workers: int) -> None:
         )
 
 
-BENCHMARKS = {"demos": bench_demos}
+def bench_pairs(repeats: int, dataset_name: str = "maze16_10k") -> None:
+    import tempfile
+    from pathlib import Path
+
+    from stages.params import load_params
+    from stages.pairs import run_pairs
+
+    params = load_params()
+    frames = Path("data/demos") / dataset_name / "frames.parquet"
+    if not frames.exists():
+        raise SystemExit(f"{frames} missing: run `dvc repro demos@{dataset_name}` first")
+    times = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            t = time.perf_counter()
+            run_pairs(params.dataset(dataset_name), params.pairs, frames, Path(tmp) / "pairs", Path(tmp) / "r.json")
+            times.append(time.perf_counter() - t)
+    n = params.pairs.sizes.train + params.pairs.sizes.val + params.pairs.sizes.test
+    print(
+        f"pairs {dataset_name}: {statistics.median(times):.1f} s median of {repeats} for {n} pairs "
+        f"({', '.join(f'{x:.1f}' for x in times)}), oracle included"
+    )
+
+
+BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -47,6 +72,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.name == "demos":
         bench_demos(args.repeats, args.mazes, args.workers)
+    elif args.name == "pairs":
+        bench_pairs(args.repeats)
 
 
 if __name__ == "__main__":
