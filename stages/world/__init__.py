@@ -22,7 +22,13 @@ def env_id(grid_size: int) -> str:
 def register_envs() -> None:
     for name, kwargs in ENV_IDS.items():
         if name not in gymnasium.registry:
-            gymnasium.register(id=name, entry_point="stages.world.minigrid_env:RoomsMazeEnv", kwargs=kwargs)
+            gymnasium.register(
+                id=name,
+                entry_point="stages.world.minigrid_env:RoomsMazeEnv",
+                # make_vec(..., vectorization_mode="vector_entry_point"): the numba batch, same dynamics.
+                vector_entry_point="stages.world.batched:BatchedRoomsMazeEnv",
+                kwargs=kwargs,
+            )
 
 
 __all__ = ["ENV_IDS", "MazeLayout", "env_id", "generate_layout", "max_rooms", "register_envs"]
