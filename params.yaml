@@ -26,3 +26,11 @@ pairs:
   fractions: {train: 0.8, val: 0.1, test: 0.1}        # maze shares of the splits (split: maze)
   shard_rows: 100000    # rows per Parquet shard
   seed: 0
+
+# The maze-sequence task (stages/task/sequence.py): the agent plays the video's
+# mazes in order, paid at every checkpoint_every-th frame of the video.
+task:
+  tau: 1.0e-6         # checkpoint reached when ||phi(obs) - phi(checkpoint)|| < tau (the paper's)
+  time_limit: 100     # steps allowed from one checkpoint (sparse: goal) to the next
+  goal_reward: 0.0    # embedding reward: extra reward per maze goal (the paper: none)
+  embed_batch: 4096   # frames per encoder call

@@ -126,6 +126,22 @@ class PairsParams:
 
 
 @dataclass(frozen=True)
+class TaskParams:
+    """The maze-sequence task (stages/task/sequence.py): the agent replays the video's mazes in order."""
+
+    tau: float = spec(
+        1e-6, lo=0.0, help="a checkpoint pays when ‖φ(obs) − φ(checkpoint)‖₂ < tau (the paper: 1e-6, i.e. same state)"
+    )
+    time_limit: int = spec(
+        100, lo=1, hi=100_000, help="the episode ends if the next checkpoint (sparse: goal) takes longer than this"
+    )
+    goal_reward: float = spec(
+        0.0, lo=0.0, help="embedding reward: paid on top for each maze goal reached (the paper: none)"
+    )
+    embed_batch: int = spec(4096, lo=1, hi=1_000_000, help="frames per encoder call (memory, not results)")
+
+
+@dataclass(frozen=True)
 class Params:
     """The whole `params.yaml`."""
 
@@ -133,6 +149,7 @@ class Params:
     datasets: dict[str, DatasetParams] = spec({}, help="named demonstration datasets")
     demos: DemosParams = spec(DemosParams(), help="stage demos")
     pairs: PairsParams = spec(PairsParams(), help="stage pairs")
+    task: TaskParams = spec(TaskParams(), help="the maze-sequence task the agent plays")
 
     def check(self, where: str) -> None:
         if not self.datasets:
