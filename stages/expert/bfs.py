@@ -11,6 +11,7 @@ show the many optimal paths of a grid.
 numba compiles the graph search, generating successors (forward) and
 predecessors (backward) on the fly: in pure Python it would take tens of ms per
 16×16 maze (up to 2⁵·16·16·4 ≈ 33 000 states), too slow for 10 000-maze datasets.
+A state index is a bit field, so decoding it takes shifts rather than divisions.
 """
 
 from __future__ import annotations
@@ -41,23 +42,27 @@ def cell_tables(layout: MazeLayout) -> tuple[np.ndarray, np.ndarray]:
     return kind, door
 
 
-def encode_state(size: int, x: int, y: int, direction: int, open_mask: int) -> int:
-    """Index of a state: ((open_mask · W + y) · W + x) · 4 + direction."""
-    return ((open_mask * size + y) * size + x) * 4 + direction
+def coord_bits(size: int) -> int:
+    """Bits per coordinate in a state index (states are bit fields: shifts, not divisions)."""
+    return max(1, (size - 1).bit_length())
+
+
+def encode_state(size: int, x, y, direction, open_mask):
+    """Index of a state, bit fields [open_mask | y | x | direction]; works on numpy arrays too."""
+    b = coord_bits(size)
+    return (((open_mask << b | y) << b | x) << 2) | direction
 
 
 def decode_state(size: int, s: int) -> tuple[tuple[int, int], int, int]:
     """(pos, direction, open_mask) of a state index."""
-    d, rest = s % 4, s // 4
-    x, rest = rest % size, rest // size
-    return (x, rest % size), d, rest // size
+    b = coord_bits(size)
+    cm = (1 << b) - 1
+    return ((s >> 2) & cm, (s >> (b + 2)) & cm), s & 3, s >> (2 * b + 2)
 
 
 def goal_states(size: int, gx: int, gy: int, num_doors: int) -> np.ndarray:
     """Every state with the agent on the goal cell (any direction, any doors open)."""
-    return np.array(
-        [encode_state(size, gx, gy, d, m) for m in range(1 << num_doors) for d in range(4)], dtype=np.int64
-    )
+    return np.array([encode_state(size, gx, gy, d, m) for m in range(1 << num_doors) for d in range(4)], dtype=np.int64)
 
 
 @numba.njit(cache=True)
@@ -68,30 +73,26 @@ def _passable(kind, door, x, y, mask):
 
 
 @numba.njit(cache=True)
-def _successors(kind, door, s, out):
+def _successors(kind, door, bits, s, out):
     """Fill out[0:4] with the states EXPERT_ACTIONS lead to from s (s itself for a no-op)."""
-    size = kind.shape[0]
-    d, rest = s % 4, s // 4
-    x, rest = rest % size, rest // size
-    y, mask = rest % size, rest // size
+    cm = (1 << bits) - 1
+    d, x, y, mask = s & 3, (s >> 2) & cm, (s >> (bits + 2)) & cm, s >> (2 * bits + 2)
     base = s - d
     out[0] = base + (d + 3) % 4  # left
     out[1] = base + (d + 1) % 4  # right
     fx, fy = x + DIR_TO_VEC[d, 0], y + DIR_TO_VEC[d, 1]
-    out[2] = s + ((fy - y) * size + (fx - x)) * 4 if _passable(kind, door, fx, fy, mask) else s  # forward
+    out[2] = s + ((fy - y) << (bits + 2)) + ((fx - x) << 2) if _passable(kind, door, fx, fy, mask) else s
     if kind[fx, fy] == CELL_DOOR:  # toggle
-        out[3] = s + ((mask ^ (1 << door[fx, fy])) - mask) * size * size * 4
+        out[3] = s + (((mask ^ (1 << door[fx, fy])) - mask) << (2 * bits + 2))
     else:
         out[3] = s
 
 
 @numba.njit(cache=True)
-def _predecessors(kind, door, s, out):
+def _predecessors(kind, door, bits, s, out):
     """Fill out[0:n] with the non-terminal states one expert action leads from to s; return n."""
-    size = kind.shape[0]
-    d, rest = s % 4, s // 4
-    x, rest = rest % size, rest // size
-    y, mask = rest % size, rest // size
+    cm = (1 << bits) - 1
+    d, x, y, mask = s & 3, (s >> 2) & cm, (s >> (bits + 2)) & cm, s >> (2 * bits + 2)
     n = 0
     here = kind[x, y] != CELL_GOAL  # turning or toggling on the goal never happens: it ends the episode
     base = s - d
@@ -101,11 +102,11 @@ def _predecessors(kind, door, s, out):
         n = 2
     bx, by = x - DIR_TO_VEC[d, 0], y - DIR_TO_VEC[d, 1]  # came forward from behind
     if kind[bx, by] != CELL_GOAL and _passable(kind, door, bx, by, mask):
-        out[n] = s + ((by - y) * size + (bx - x)) * 4
+        out[n] = s + ((by - y) << (bits + 2)) + ((bx - x) << 2)
         n += 1
     fx, fy = x + DIR_TO_VEC[d, 0], y + DIR_TO_VEC[d, 1]
     if here and kind[fx, fy] == CELL_DOOR:  # came by toggling the door in front
-        out[n] = s + ((mask ^ (1 << door[fx, fy])) - mask) * size * size * 4
+        out[n] = s + (((mask ^ (1 << door[fx, fy])) - mask) << (2 * bits + 2))
         n += 1
     return n
 
@@ -116,8 +117,11 @@ def _bfs(kind, door, num_doors, sources, backward, max_depth):
 
     States farther than `max_depth` stay UNREACHABLE (the search stops there).
     """
-    size = kind.shape[0]
-    num_states = (1 << num_doors) * size * size * 4
+    bits = 1
+    while (1 << bits) < kind.shape[0]:
+        bits += 1
+    cm = (1 << bits) - 1
+    num_states = (1 << num_doors) << (2 * bits + 2)
     unreachable = np.iinfo(np.int32).max
     dist = np.full(num_states, unreachable, dtype=np.int32)
     queue = np.empty(num_states, dtype=np.int64)
@@ -134,11 +138,11 @@ def _bfs(kind, door, num_doors, sources, backward, max_depth):
         if dist[s] >= max_depth:
             break  # FIFO order: every later state is at least this far
         if backward:
-            n = _predecessors(kind, door, s, nxt)
+            n = _predecessors(kind, door, bits, s, nxt)
         else:
-            if kind[(s // 4) % size, (s // (4 * size)) % size] == CELL_GOAL:
+            if kind[(s >> 2) & cm, (s >> (bits + 2)) & cm] == CELL_GOAL:
                 continue  # the episode ends on the goal
-            _successors(kind, door, s, nxt)
+            _successors(kind, door, bits, s, nxt)
             n = 4
         for i in range(n):
             t = nxt[i]
@@ -173,6 +177,7 @@ class MazeSolver:
         gx, gy = layout.goal_pos
         self.h = distances_to(self.kind, self.door, goal_states(self.size, gx, gy, len(layout.doors)))
         self._next = np.empty(4, dtype=np.int64)
+        self._bits = coord_bits(self.size)
 
     @staticmethod
     def warm_up() -> None:
@@ -184,7 +189,7 @@ class MazeSolver:
 
     def successors(self, s: int) -> np.ndarray:
         """int64[4]: the states EXPERT_ACTIONS lead to from state s."""
-        _successors(self.kind, self.door, s, self._next)
+        _successors(self.kind, self.door, self._bits, s, self._next)
         return self._next.copy()
 
     def state(self, pos: tuple[int, int], direction: int, open_mask: int = 0) -> int:

@@ -19,6 +19,8 @@ first frame, agent pose and open doors from each frame.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +33,7 @@ from stages.expert.bfs import (
     UNREACHABLE,
     distances_from,
     distances_to,
+    encode_state,
     goal_states,
 )
 from stages.records import Frames
@@ -67,7 +70,7 @@ def maze_tables(first_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def frame_states(obs: np.ndarray, door: np.ndarray) -> np.ndarray:
-    """int64[F]: BFS state index (see bfs.encode_state) of each frame of one maze."""
+    """int64[F]: BFS state index (bfs.encode_state) of each frame of one maze."""
     f, w = obs.shape[:2]
     flat = (obs[..., 0] == OBJ_AGENT).reshape(f, -1).argmax(axis=1)
     x, y = flat // w, flat % w
@@ -79,7 +82,7 @@ def frame_states(obs: np.ndarray, door: np.ndarray) -> np.ndarray:
         (x[:, None] == dx[None]) & (y[:, None] == dy[None])  # the agent stands in an open door
     )
     mask = (is_open.astype(np.int64) << ids[None]).sum(axis=1)
-    return ((mask * w + y) * w + x) * 4 + direction
+    return encode_state(w, x, y, direction, mask)
 
 
 @dataclass
@@ -91,29 +94,47 @@ class FrameFacts:
     from_start: np.ndarray  # int32[F] g: fewest actions from a start state of its maze
 
 
-def frame_facts(frames: Frames, first_frame: np.ndarray, cap: int = UNREACHABLE) -> FrameFacts:
+def maze_facts(obs: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(state, to_goal, from_start) of the frames uint8[T, W, W, 3] of one maze."""
+    w = obs.shape[1]
+    kind, door, room = maze_tables(obs[0])
+    (gx,), (gy,) = np.nonzero(kind == CELL_GOAL)
+    rx, ry = np.nonzero(room)
+    starts = encode_state(w, rx[:, None], ry[:, None], np.arange(4)[None], 0).ravel()  # doors closed: mask 0
+    s = frame_states(obs, door)
+    to_goal = distances_to(kind, door, goal_states(w, int(gx), int(gy), int((door >= 0).sum())))[s]
+    return s, to_goal, distances_from(kind, door, starts, cap)[s]
+
+
+_SHARED: dict = {}  # the video, inherited by forked workers instead of pickled to them
+
+
+def _facts_of_mazes(task: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    bounds, obs, cap = _SHARED["bounds"], _SHARED["obs"], _SHARED["cap"]
+    return [maze_facts(obs[bounds[m] : bounds[m + 1]], cap) for m in range(*task)]
+
+
+def frame_facts(frames: Frames, first_frame: np.ndarray, cap: int = UNREACHABLE, workers: int = 1) -> FrameFacts:
     """BFS facts of every frame; `first_frame[m]` is maze m's first frame index.
 
     `from_start` is only searched up to `cap` actions (beyond: UNREACHABLE).
+    About 2 ms per 16×16 maze (one full backward BFS), so `workers` processes help.
     """
-    n = len(frames)
-    state = np.empty(n, dtype=np.int64)
-    to_goal = np.empty(n, dtype=np.int32)
-    from_start = np.empty(n, dtype=np.int32)
-    w = frames.grid_size
-    bounds = np.append(first_frame, n)
-    for m in range(len(first_frame)):
-        lo, hi = int(bounds[m]), int(bounds[m + 1])
-        kind, door, room = maze_tables(frames.obs[lo])
-        num_doors = int((door >= 0).sum())
-        (gx,), (gy,) = np.nonzero(kind == CELL_GOAL)
-        rx, ry = np.nonzero(room)
-        starts = (((ry[:, None] * w + rx[:, None]) * 4) + np.arange(4)[None]).ravel()  # doors closed: mask 0
-        s = frame_states(frames.obs[lo:hi], door)
-        state[lo:hi] = s
-        to_goal[lo:hi] = distances_to(kind, door, goal_states(w, int(gx), int(gy), num_doors))[s]
-        from_start[lo:hi] = distances_from(kind, door, starts, cap)[s]
-    return FrameFacts(state, to_goal, from_start)
+    num_mazes = len(first_frame)
+    _SHARED.update(bounds=np.append(first_frame, len(frames)), obs=frames.obs, cap=cap)
+    step = max(1, -(-num_mazes // (8 * workers)))
+    tasks = [(m, min(m + step, num_mazes)) for m in range(0, num_mazes, step)]
+    try:
+        if workers > 1 and len(tasks) > 1:
+            distances_to(*maze_tables(frames.obs[0])[:2], np.zeros(1, np.int64))  # compile before forking
+            with multiprocessing.get_context("fork").Pool(workers) as pool:
+                chunks = pool.map(_facts_of_mazes, tasks)
+        else:
+            chunks = [_facts_of_mazes(t) for t in tasks]
+    finally:
+        _SHARED.clear()
+    parts = [f for chunk in chunks for f in chunk]
+    return FrameFacts(*(np.concatenate([p[i] for p in parts]) if parts else np.empty(0) for i in range(3)))
 
 
 def within_maze_distance(frames: Frames, facts: FrameFacts, first_frame: np.ndarray, a, b) -> np.ndarray:
@@ -146,10 +167,12 @@ def bucket_of(distance: np.ndarray, buckets: list[tuple[int, int]]) -> np.ndarra
 class PairOracle:
     """Predicts the bucket of frame pairs (see module docstring)."""
 
-    def __init__(self, frames: Frames, first_frame: np.ndarray, buckets: list[tuple[int, int]]):
+    def __init__(
+        self, frames: Frames, first_frame: np.ndarray, buckets: list[tuple[int, int]], workers: int | None = None
+    ):
         self.frames, self.first_frame, self.buckets = frames, np.asarray(first_frame), buckets
         self.cap = max(hi for _, hi in buckets) + 1  # facts beyond the largest gap are all alike
-        self.facts = frame_facts(frames, self.first_frame, self.cap)
+        self.facts = frame_facts(frames, self.first_frame, self.cap, workers or os.cpu_count() or 1)
         self.table = np.zeros((self.cap + 1, self.cap + 1, len(buckets)), dtype=np.int64)
 
     def _cross_features(self, a, b) -> tuple[np.ndarray, np.ndarray]:
