@@ -1,0 +1,1 @@
+"""The imitation agent (PPO, stable-baselines3) and what it needs from the task."""
