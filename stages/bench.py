@@ -5,6 +5,8 @@ is noisy). Long runs belong here, not in the test suite.
 
     demos   mazes per second of the demos stage (plan + minigrid replay), per grid size
     pairs   seconds to sample, label (oracle) and write 700k pairs of a 16×16 ×10 000 video
+    env     steps/s: minigrid (sync, 64 envs) vs the batched env (64, 1024 envs), and the
+            maze-sequence task with the embedding reward (64 envs), on 16×16 mazes
 """
 
 from __future__ import annotations
@@ -12,6 +14,9 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from pathlib import Path
+
+import numpy as np
 
 import stages  # noqa: F401
 
@@ -40,8 +45,8 @@ def bench_pairs(repeats: int, dataset_name: str = "maze16_10k") -> None:
     import tempfile
     from pathlib import Path
 
-    from stages.params import load_params
     from stages.pairs import run_pairs
+    from stages.params import load_params
 
     params = load_params()
     frames = Path("data/demos") / dataset_name / "frames.parquet"
@@ -60,7 +65,90 @@ def bench_pairs(repeats: int, dataset_name: str = "maze16_10k") -> None:
     )
 
 
-BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs}
+def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
+    """Env steps (all envs counted) per second over `actions` [T, N], after a reset."""
+    env.reset(seed=seed)
+    t = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return actions.size / (time.perf_counter() - t)
+
+
+def random_conv_encoder(dim: int = 256):
+    """A stand-in for the TDC/VAE encoder at its scale (random weights): uint8[N,W,W,3] → unit float32[N, dim]."""
+    import torch
+    from torch import nn
+
+    torch.manual_seed(0)
+    embed = nn.ModuleList([nn.Embedding(11, 8), nn.Embedding(6, 8), nn.Embedding(4, 8)])
+    net = nn.Sequential(
+        nn.Conv2d(24, 32, 3, padding=1), nn.ReLU(), nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(),
+        nn.AdaptiveAvgPool2d(4), nn.Flatten(), nn.Linear(64 * 16, dim),
+    )  # fmt: skip
+
+    @torch.no_grad()
+    def encode(frames: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(np.ascontiguousarray(frames)).long()
+        x = torch.cat([e(x[..., c].clamp(max=e.num_embeddings - 1)) for c, e in enumerate(embed)], dim=-1)
+        z = net(x.permute(0, 3, 1, 2))
+        return nn.functional.normalize(z, dim=1).numpy()
+
+    return encode
+
+
+def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
+    """Reference minigrid (sync, 64 envs) vs the batched env (64, 1024) on 16×16, and the sequence task."""
+    import gymnasium
+    import torch
+
+    from stages.params import load_params
+    from stages.task import MazeSequence, MazeSequenceEnv
+
+    torch.set_num_threads(1)  # one thread while collecting rollouts (DESIGN §7)
+    name, seed = "MiniGrid-RoomsMaze-16x16-v0", 1234
+    rng = np.random.default_rng(0)
+    runs = {
+        "reference sync, 64 envs": (lambda: gymnasium.make_vec(name, 64, vectorization_mode="sync"), 64, 150),
+        "batched, 64 envs": (lambda: gymnasium.make_vec(name, 64, vectorization_mode="vector_entry_point"), 64, 3000),
+        "batched, 1024 envs": (
+            lambda: gymnasium.make_vec(name, 1024, vectorization_mode="vector_entry_point"), 1024, 400
+        ),
+    }  # fmt: skip
+    params = load_params()
+    demos = Path("data/demos") / dataset_name
+    if not demos.exists():
+        raise SystemExit(f"{demos} missing: run `dvc repro demos@{dataset_name}` first")
+    sequence = MazeSequence.from_demos(demos, 16, params.checkpoint_every)
+    encoder = random_conv_encoder()
+
+    def make_task():
+        t = params.task
+        return MazeSequenceEnv(sequence, 64, "embedding", encoder, t.tau, t.time_limit, t.goal_reward, t.embed_batch)
+
+    runs["sequence task, embedding reward, 64 envs"] = (make_task, 64, 3000)
+    rates: dict[str, list[float]] = {k: [] for k in runs}
+    encoded = []
+    for r in range(repeats):
+        for label, (make, n, steps) in runs.items():
+            env = make()
+            env.reset(seed=seed)  # built and warmed outside the timing (numba compiles or loads its cache)
+            env.step(np.zeros(n, dtype=np.int64))
+            rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r))
+            if label.startswith("sequence"):
+                encoded.append(env.cache.frames_encoded)
+    ref = statistics.median(rates["reference sync, 64 envs"])
+    print(f"env benchmark, 16x16 mazes (reset seed {seed}: the same first 64 mazes), random actions, {repeats} repeats")
+    for label, xs in rates.items():
+        med = statistics.median(xs)
+        each = ", ".join(f"{x:,.0f}" for x in xs)
+        print(f"  {label:42s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
+    print(
+        f"  sequence task: {dataset_name}, checkpoint_every={params.checkpoint_every}, {sequence.num_checkpoints} "
+        f"checkpoints; random-weight conv encoder (256-d); states encoded per run: {encoded}"
+    )
+
+
+BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -74,6 +162,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_demos(args.repeats, args.mazes, args.workers)
     elif args.name == "pairs":
         bench_pairs(args.repeats)
+    elif args.name == "env":
+        bench_env(args.repeats)
 
 
 if __name__ == "__main__":

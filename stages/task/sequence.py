@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -50,6 +51,25 @@ from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR
 
 REWARDS = ("sparse", "embedding")
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
+
+
+@numba.njit(cache=True)
+def _pay(envs, rows, store, checkpoint_emb, pointer, last_paid, tau2, num_checkpoints, hit):
+    """hit[j]: env envs[j]'s state is within tau of its next checkpoint; then move its pointer past it."""
+    for j in range(envs.shape[0]):
+        i = envs[j]
+        p = pointer[i]
+        hit[j] = False
+        if p >= num_checkpoints:
+            continue
+        d2 = 0.0
+        for k in range(store.shape[1]):
+            diff = store[rows[j], k] - checkpoint_emb[p, k]
+            d2 += diff * diff
+        if d2 < tau2:
+            hit[j] = True
+            last_paid[i] = p
+            pointer[i] = p + 1
 
 
 @dataclass(frozen=True)
@@ -236,13 +256,12 @@ class MazeSequenceEnv(VectorEnv):
         b = self.batch
         keys = state_keys(self.maze[envs], b.door_masks()[envs], b.pos[envs], b.direction[envs], b.size)
         rows = self.cache.rows_of(keys, b.obs[envs])
-        diff = self.cache.store[rows] - self.checkpoint_emb[self.pointer[envs]]
-        hit = (np.einsum("ij,ij->i", diff, diff) < self.tau * self.tau) & (
-            self.pointer[envs] < self.seq.num_checkpoints
-        )
-        paid = envs[hit]
-        self.last_paid[paid] = self.pointer[paid]
-        self.pointer[paid] += 1
+        hit = np.empty(len(envs), dtype=np.bool_)
+        # numba: numpy's gathers of two [N, d] arrays per step cost more than the env step.
+        _pay(
+            envs, rows, self.cache.store, self.checkpoint_emb, self.pointer, self.last_paid,
+            self.tau * self.tau, self.seq.num_checkpoints, hit,
+        )  # fmt: skip
         return hit
 
     def _observation(self) -> dict[str, np.ndarray]:

@@ -176,15 +176,24 @@ class MazeBatch:
         return out
 
 
+@numba.njit(cache=True)
+def _first_unknown_action(actions, num_actions):
+    for i in range(actions.shape[0]):
+        if actions[i] < 0 or actions[i] >= num_actions:
+            return i
+    return -1
+
+
 def check_actions(actions, num_envs: int) -> np.ndarray:
     """int64[N] actions, or ValueError naming what is wrong (minigrid raises on unknown actions too)."""
-    a = np.asarray(actions)
-    if a.shape != (num_envs,) or not np.issubdtype(a.dtype, np.integer):
+    a = actions if isinstance(actions, np.ndarray) and actions.dtype == np.int64 else np.asarray(actions)
+    if a.shape != (num_envs,) or a.dtype.kind not in "iu":
         raise ValueError(f"actions must be {num_envs} integers, got {a.dtype} array of shape {a.shape}")
-    if a.size and (a.min() < 0 or a.max() >= NUM_ACTIONS):
-        bad = a[(a < 0) | (a >= NUM_ACTIONS)][0]
-        raise ValueError(f"Unknown action: {bad} (minigrid actions are 0..{NUM_ACTIONS - 1})")
-    return a.astype(np.int64, copy=False)
+    a = a.astype(np.int64, copy=False)
+    bad = _first_unknown_action(a, NUM_ACTIONS)  # numba: a numpy min/max pair costs more than the step
+    if bad >= 0:
+        raise ValueError(f"Unknown action: {a[bad]} (minigrid actions are 0..{NUM_ACTIONS - 1})")
+    return a
 
 
 # ---------------------------------------------------------------- gymnasium VectorEnv
@@ -267,9 +276,10 @@ class BatchedRoomsMazeEnv(VectorEnv):
         actions = check_actions(actions, self.num_envs)
         b, infos = self.batch, {}
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            resetting = self._autoreset.copy()
-            for i in np.flatnonzero(resetting):
-                self._reset_env(int(i))
+            resetting = self._autoreset
+            if resetting.any():
+                for i in np.flatnonzero(resetting):
+                    self._reset_env(int(i))
             b.step(actions, ~resetting)
         elif self.autoreset_mode == AutoresetMode.DISABLED:
             if self._autoreset.any():
