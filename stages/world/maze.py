@@ -114,6 +114,32 @@ def check_rooms(size: int, min_rooms: int, max_rooms_: int) -> None:
         )
 
 
+@cache
+def _cut_options(w: int, h: int, rooms_left: int, forbidden: tuple[int, int] | None) -> tuple:
+    """Every (axis, side, length) cut of a w×h region that leaves room for `rooms_left` more rooms.
+
+    Cached: a grid size has only a few hundred distinct regions, and this loop
+    was most of the cost of drawing a maze (batched envs draw one per reset).
+    """
+    options = []
+    for axis in (0, 1):
+        extent = (w, h)[axis]
+        for length in range(MIN_ROOM, extent - MIN_ROOM):
+            rest = [w, h]
+            rest[axis] -= length + 1
+            if room_capacity(*rest) < rooms_left:
+                continue
+            for side in (0, 1):
+                if (axis, side) != forbidden:
+                    options.append((axis, side, length))
+    return tuple(options)
+
+
+def _cell(room: Room, i: int) -> tuple[int, int]:
+    """The i-th cell of `room.cells()` (x-major order), without building the list."""
+    return room.x0 + i // room.h, room.y0 + i % room.h
+
+
 def generate_layout(rng: np.random.Generator, size: int, min_rooms: int, max_rooms_: int) -> MazeLayout:
     """Draw one maze: the number of rooms, the cuts, the doors, start and goal."""
     check_rooms(size, min_rooms, max_rooms_)
@@ -124,18 +150,7 @@ def generate_layout(rng: np.random.Generator, size: int, min_rooms: int, max_roo
     walls: list[tuple[int, int]] = []  # (axis, coordinate) of the wall after room k
     forbidden: tuple[int, int] | None = None  # (axis, side) that would break the chain
     for k in range(num_rooms - 1):
-        left = num_rooms - k - 1  # rooms the rest must still hold
-        options = []
-        for axis in (0, 1):
-            extent = hi[axis] - lo[axis]
-            for length in range(MIN_ROOM, extent - MIN_ROOM):
-                rest = [hi[0] - lo[0], hi[1] - lo[1]]
-                rest[axis] -= length + 1
-                if room_capacity(*rest) < left:
-                    continue
-                for side in (0, 1):
-                    if (axis, side) != forbidden:
-                        options.append((axis, side, length))
+        options = _cut_options(hi[0] - lo[0], hi[1] - lo[1], num_rooms - k - 1, forbidden)
         axis, side, length = options[int(rng.integers(len(options)))]
         rlo, rhi = list(lo), list(hi)
         if side == 0:  # room takes the low end, the wall follows it
@@ -163,9 +178,14 @@ def generate_layout(rng: np.random.Generator, size: int, min_rooms: int, max_roo
         doors[k, axis], doors[k, other] = wall, pos
     door_colors = rng.choice(NUM_COLORS, size=num_rooms - 1, replace=False).astype(np.int64)
 
-    first, last = rooms[0].cells(), rooms[-1].cells()
-    start = first[int(rng.integers(len(first)))]
+    first, last = rooms[0], rooms[-1]
+    start = _cell(first, int(rng.integers(first.w * first.h)))
     start_dir = int(rng.integers(4))
-    goals = [c for c in last if c != start]
-    goal = goals[int(rng.integers(len(goals)))]
+    # The goal: any cell of the last room but the start (they share a room only when R = 1).
+    if num_rooms == 1:
+        i = int(rng.integers(last.w * last.h - 1))
+        skip = (start[0] - last.x0) * last.h + (start[1] - last.y0)
+        goal = _cell(last, i + (i >= skip))
+    else:
+        goal = _cell(last, int(rng.integers(last.w * last.h)))
     return MazeLayout(size, tuple(rooms), doors, door_colors, start, start_dir, goal)
