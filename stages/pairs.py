@@ -176,7 +176,14 @@ def describe(split: PairSplit, video: VideoRange, pairs: PairsParams, oracle_hit
     }
 
 
-def run_pairs(dataset: DatasetParams, pairs: PairsParams, frames_path: Path, out_dir: Path, report_path: Path) -> dict:
+def run_pairs(
+    dataset: DatasetParams,
+    pairs: PairsParams,
+    frames_path: Path,
+    out_dir: Path,
+    report_path: Path,
+    progress: bool = False,
+) -> dict:
     """The whole stage for one dataset; returns the report written to `report_path`."""
     frames: Frames = read_frames(frames_path)
     first_frame = np.flatnonzero(frames.t == 0)
@@ -192,7 +199,7 @@ def run_pairs(dataset: DatasetParams, pairs: PairsParams, frames_path: Path, out
         )
         for i, s in enumerate(SPLITS)
     }
-    oracle = PairOracle(frames, first_frame, pairs.bucket_ranges)
+    oracle = PairOracle(frames, first_frame, pairs.bucket_ranges, progress=progress)
     train = sampled["train"]
     oracle.fit(train.a, train.b, train.bucket, train.same_maze)
     report = {
@@ -223,6 +230,7 @@ def main(argv: list[str] | None = None) -> None:
         Path("data/demos") / args.dataset / "frames.parquet",
         Path("data/pairs") / args.dataset,
         Path("reports/pairs") / f"{args.dataset}.json",
+        progress=True,
     )
     for s in SPLITS:
         r = report[s]

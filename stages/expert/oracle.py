@@ -24,6 +24,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 from stages.expert.bfs import (
     CELL_DOOR,
@@ -114,7 +115,9 @@ def _facts_of_mazes(task: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray,
     return [maze_facts(obs[bounds[m] : bounds[m + 1]], cap) for m in range(*task)]
 
 
-def frame_facts(frames: Frames, first_frame: np.ndarray, cap: int = UNREACHABLE, workers: int = 1) -> FrameFacts:
+def frame_facts(
+    frames: Frames, first_frame: np.ndarray, cap: int = UNREACHABLE, workers: int = 1, progress: bool = False
+) -> FrameFacts:
     """BFS facts of every frame; `first_frame[m]` is maze m's first frame index.
 
     `from_start` is only searched up to `cap` actions (beyond: UNREACHABLE).
@@ -124,15 +127,17 @@ def frame_facts(frames: Frames, first_frame: np.ndarray, cap: int = UNREACHABLE,
     _SHARED.update(bounds=np.append(first_frame, len(frames)), obs=frames.obs, cap=cap)
     step = max(1, -(-num_mazes // (8 * workers)))
     tasks = [(m, min(m + step, num_mazes)) for m in range(0, num_mazes, step)]
+    bar = tqdm(total=num_mazes, desc="oracle", unit="maze", disable=not progress)
     try:
         if workers > 1 and len(tasks) > 1:
             distances_to(*maze_tables(frames.obs[0])[:2], np.zeros(1, np.int64))  # compile before forking
             with multiprocessing.get_context("fork").Pool(workers) as pool:
-                chunks = pool.map(_facts_of_mazes, tasks)
+                chunks = [bar.update(t[1] - t[0]) or c for t, c in zip(tasks, pool.imap(_facts_of_mazes, tasks))]
         else:
-            chunks = [_facts_of_mazes(t) for t in tasks]
+            chunks = [bar.update(t[1] - t[0]) or _facts_of_mazes(t) for t in tasks]
     finally:
         _SHARED.clear()
+        bar.close()
     parts = [f for chunk in chunks for f in chunk]
     return FrameFacts(*(np.concatenate([p[i] for p in parts]) if parts else np.empty(0) for i in range(3)))
 
@@ -168,11 +173,16 @@ class PairOracle:
     """Predicts the bucket of frame pairs (see module docstring)."""
 
     def __init__(
-        self, frames: Frames, first_frame: np.ndarray, buckets: list[tuple[int, int]], workers: int | None = None
+        self,
+        frames: Frames,
+        first_frame: np.ndarray,
+        buckets: list[tuple[int, int]],
+        workers: int | None = None,
+        progress: bool = False,
     ):
         self.frames, self.first_frame, self.buckets = frames, np.asarray(first_frame), buckets
         self.cap = max(hi for _, hi in buckets) + 1  # facts beyond the largest gap are all alike
-        self.facts = frame_facts(frames, self.first_frame, self.cap, workers or os.cpu_count() or 1)
+        self.facts = frame_facts(frames, self.first_frame, self.cap, workers or os.cpu_count() or 1, progress)
         self.table = np.zeros((self.cap + 1, self.cap + 1, len(buckets)), dtype=np.int64)
 
     def _cross_features(self, a, b) -> tuple[np.ndarray, np.ndarray]:
