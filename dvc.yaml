@@ -38,6 +38,87 @@ stages:
         - reports/pairs/${key}.json:
             cache: false
 
+  tdc:
+    foreach: ${datasets}
+    do:
+      cmd: python -m stages.tdc ${key}
+      deps:
+        - stages/tdc.py
+        - stages/encoders
+        - stages/pairs.py
+        - stages/records.py
+        - data/demos/${key}/frames.parquet
+        - data/pairs/${key}
+        - reports/pairs/${key}.json
+      params:
+        - datasets.${key}
+        - pairs.buckets
+        - tdc
+      outs:
+        - data/encoders/${key}/tdc.pt
+        - reports/encoders/${key}/tdc:
+            cache: false
+
+  vae:
+    foreach: ${datasets}
+    do:
+      cmd: python -m stages.vae ${key}
+      deps:
+        - stages/vae.py
+        - stages/encoders
+        - stages/pairs.py
+        - stages/records.py
+        - stages/world/render.py
+        - data/demos/${key}/frames.parquet
+        - data/pairs/${key}
+      params:
+        - datasets.${key}
+        - vae
+      outs:
+        - data/encoders/${key}/vae.pt
+        - reports/encoders/${key}/vae:
+            cache: false
+
 metrics:
   - reports/demos
   - reports/pairs
+  - reports/encoders/maze8_1k/tdc/metrics.json
+  - reports/encoders/maze8_1k/vae/metrics.json
+  - reports/encoders/maze8_10k/tdc/metrics.json
+  - reports/encoders/maze8_10k/vae/metrics.json
+  - reports/encoders/maze16_1k/tdc/metrics.json
+  - reports/encoders/maze16_1k/vae/metrics.json
+  - reports/encoders/maze16_10k/tdc/metrics.json
+  - reports/encoders/maze16_10k/vae/metrics.json
+
+# Encoder curves and pictures, listed per dataset (top-level entries take no foreach).
+plots:
+  - TDC accuracy:
+      x: epoch
+      y:
+        reports/encoders/maze8_1k/tdc/curves.tsv: [train_acc, val_acc]
+        reports/encoders/maze8_10k/tdc/curves.tsv: [train_acc, val_acc]
+        reports/encoders/maze16_1k/tdc/curves.tsv: [train_acc, val_acc]
+        reports/encoders/maze16_10k/tdc/curves.tsv: [train_acc, val_acc]
+  - TDC loss:
+      x: epoch
+      y:
+        reports/encoders/maze8_1k/tdc/curves.tsv: [train_loss, val_loss]
+        reports/encoders/maze8_10k/tdc/curves.tsv: [train_loss, val_loss]
+        reports/encoders/maze16_1k/tdc/curves.tsv: [train_loss, val_loss]
+        reports/encoders/maze16_10k/tdc/curves.tsv: [train_loss, val_loss]
+  - VAE loss (negative ELBO):
+      x: epoch
+      y:
+        reports/encoders/maze8_1k/vae/curves.tsv: [train_loss, val_loss]
+        reports/encoders/maze8_10k/vae/curves.tsv: [train_loss, val_loss]
+        reports/encoders/maze16_1k/vae/curves.tsv: [train_loss, val_loss]
+        reports/encoders/maze16_10k/vae/curves.tsv: [train_loss, val_loss]
+  - reports/encoders/maze8_1k/tdc/confusion.png
+  - reports/encoders/maze8_1k/vae/reconstructions.png
+  - reports/encoders/maze8_10k/tdc/confusion.png
+  - reports/encoders/maze8_10k/vae/reconstructions.png
+  - reports/encoders/maze16_1k/tdc/confusion.png
+  - reports/encoders/maze16_1k/vae/reconstructions.png
+  - reports/encoders/maze16_10k/tdc/confusion.png
+  - reports/encoders/maze16_10k/vae/reconstructions.png

@@ -34,3 +34,37 @@ task:
   time_limit: 100     # steps allowed from one checkpoint (sparse: goal) to the next
   goal_reward: 0.0    # embedding reward: extra reward per maze goal (the paper: none)
   embed_batch: 4096   # frames per encoder call
+
+# The encoders (stages/tdc.py, stages/vae.py; networks: stages/encoders/networks.py).
+# Defaults are the paper's (§4.2) except the budget: epochs × epoch_size is cut so
+# that all 8 encoders of the four datasets train in about 30 min on a 2-core CPU.
+# The paper's budget (15 full epochs of the 500k training pairs):
+#   dvc exp run -S tdc.epochs=15 -S tdc.epoch_size=0 -S vae.epochs=15 -S vae.epoch_size=0
+tdc:
+  epochs: 3             # the paper: 15
+  epoch_size: 100000    # pairs per epoch; 0 = all train pairs (the paper: 500k)
+  batch_size: 128       # the paper's
+  lr: 1.0e-4            # Adam, the paper's
+  patience: 10          # early stopping on val accuracy, the paper's
+  channels: 64          # conv width of the trunk
+  embedding_dim: 256    # the paper's
+  downsample: maxpool   # or stride (the paper: both perform alike)
+  device: auto          # CUDA when present
+  precision: auto       # bf16 autocast on CPUs with bf16 units (avx512_bf16 / AMX) and on CUDA
+  threads: 0            # torch CPU threads; 0 = one per core
+  eval_batch_size: 2048
+  seed: 0
+vae:
+  epochs: 3
+  epoch_size: 50000     # frames per epoch; 0 = all train frames
+  batch_size: 128
+  lr: 1.0e-4
+  patience: 10          # early stopping on the validation negative ELBO
+  channels: 64
+  latent_dim: 32        # the paper's
+  downsample: maxpool
+  device: auto
+  precision: auto
+  threads: 0
+  eval_batch_size: 2048
+  seed: 0

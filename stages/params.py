@@ -142,6 +142,46 @@ class TaskParams:
 
 
 @dataclass(frozen=True)
+class EncoderParams:
+    """Training of an encoder (stages tdc and vae); the defaults are the paper's §4.2."""
+
+    epochs: int = spec(15, lo=1, hi=10_000, help="passes of `epoch_size` samples (the paper: 15)")
+    epoch_size: int = spec(
+        0, lo=0, hi=100_000_000, help="samples (tdc: pairs, vae: frames) per epoch; 0 = the whole train split"
+    )
+    batch_size: int = spec(128, lo=2, hi=65536, help="samples per optimiser step (the paper: 128)")
+    lr: float = spec(1e-4, lo=1e-7, hi=1.0, help="Adam learning rate (the paper: 1e-4)")
+    patience: int = spec(10, lo=1, hi=10_000, help="stop after this many epochs without a better val score")
+    channels: int = spec(64, lo=2, hi=1024, help="conv width C of the trunk (blocks: C/2, C, C, then residual C)")
+    downsample: str = spec("maxpool", choices=("maxpool", "stride"), help="how blocks 2 and 3 halve the grid")
+    device: str = spec("auto", choices=("auto", "cpu", "cuda"), help="auto: CUDA when present, else CPU")
+    precision: str = spec(
+        "auto", choices=("auto", "fp32", "bf16"), help="auto: bf16 autocast where the hardware has bf16 units"
+    )
+    threads: int = spec(0, lo=0, hi=512, help="torch CPU threads; 0 = one per core")
+    eval_batch_size: int = spec(2048, lo=1, hi=1_000_000, help="samples per evaluation call (memory, not results)")
+    seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the weights and the batch order")
+
+    def check(self, where: str) -> None:
+        if self.channels % 2:
+            raise ParamsError(f"{where}.channels = {self.channels}: must be even (the first block has C/2)")
+
+
+@dataclass(frozen=True)
+class TdcParams(EncoderParams):
+    """Stage `tdc`: the temporal-distance classifier; its trunk is the TDC embedding."""
+
+    embedding_dim: int = spec(256, lo=1, hi=65536, help="size of φ(obs) (the paper: 256)")
+
+
+@dataclass(frozen=True)
+class VaeParams(EncoderParams):
+    """Stage `vae`: the baseline encoder; its latent mean is the VAE embedding."""
+
+    latent_dim: int = spec(32, lo=1, hi=65536, help="latent size (the paper: 32)")
+
+
+@dataclass(frozen=True)
 class Params:
     """The whole `params.yaml`."""
 
@@ -150,6 +190,8 @@ class Params:
     demos: DemosParams = spec(DemosParams(), help="stage demos")
     pairs: PairsParams = spec(PairsParams(), help="stage pairs")
     task: TaskParams = spec(TaskParams(), help="the maze-sequence task the agent plays")
+    tdc: TdcParams = spec(TdcParams(), help="stage tdc")
+    vae: VaeParams = spec(VaeParams(), help="stage vae")
 
     def check(self, where: str) -> None:
         if not self.datasets:

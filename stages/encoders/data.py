@@ -1,0 +1,63 @@
+"""Training data of the encoders: the video's frames once, the pair splits as index arrays.
+
+Both stages read `frames.parquet` (stages.records.read_frames) and the pair
+shards (stages.pairs.read_pairs, which checks every frame index against the
+video); the VAE trains on the frames the pairs of each split touch, so its
+splits hold the same mazes as the TDC's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stages.pairs import SPLITS, PairSplit, read_pairs
+from stages.records import Frames, read_frames
+
+
+@dataclass
+class EncoderData:
+    frames: Frames  # obs uint8[F, W, W, 3]
+    pairs: dict[str, PairSplit]  # "train" / "val" / "test"
+
+    def split_frames(self, split: str) -> np.ndarray:
+        """Sorted indices of the frames the pairs of `split` touch (the VAE's samples)."""
+        p = self.pairs[split]
+        return np.unique(np.concatenate([p.a, p.b]))
+
+    def digest(self) -> str:
+        """A hash of everything training reads: a checkpoint resumes only on the same data."""
+        h = hashlib.blake2b(digest_size=16)
+        h.update(np.ascontiguousarray(self.frames.obs).data)
+        for s in SPLITS:
+            p = self.pairs[s]
+            for col in (p.a, p.b, p.bucket, p.same_maze):
+                h.update(np.ascontiguousarray(col).data)
+        return h.hexdigest()
+
+
+def load_encoder_data(frames_path: str | Path, pairs_dir: str | Path, grid_size: int) -> EncoderData:
+    """Read the video and its pair splits; errors name the file that is wrong."""
+    frames_path, pairs_dir = Path(frames_path), Path(pairs_dir)
+    frames = read_frames(frames_path)
+    if frames.grid_size != grid_size:
+        raise ValueError(f"{frames_path}: frames of {frames.grid_size}x{frames.grid_size} grids, expected {grid_size}")
+    if not np.array_equal(frames.index, np.arange(len(frames))):
+        raise ValueError(f"{frames_path}: frame `index` is not 0..F-1 in order; pair indices could not address it")
+    pairs = {}
+    for s in SPLITS:
+        split = read_pairs(pairs_dir / s, num_frames=len(frames))
+        if len(split) == 0:
+            raise ValueError(f"{pairs_dir / s}: the split holds no pairs")
+        pairs[s] = split
+    return EncoderData(frames, pairs)
+
+
+def fingerprint(*parts) -> str:
+    """A short hash of JSON-able parts (params, network config, data digest)."""
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()

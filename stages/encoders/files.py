@@ -1,0 +1,124 @@
+"""Encoder files (`data/encoders/<dataset>/{tdc,vae}.pt`) and the one way to embed with them.
+
+An encoder file is a `torch.save`d dict of plain values and tensors (loadable
+with `weights_only=True`, so loading runs no pickled code):
+
+    format        "tdc-maze-encoder"
+    version       1
+    config        networks.NetConfig as a dict: enough to rebuild the network
+    state_dict    the weights (fp32)
+    info          free-form provenance: dataset, params, best epoch, ...
+
+Analyses, the agent and outside users embed observations with `embed`:
+
+    from stages.encoders import embed, load_encoder
+    phi = load_encoder("data/encoders/maze16_10k/tdc.pt")
+    z = embed(phi, frames.obs)        # uint8[N, W, W, 3] -> float32[N, d]
+    z = phi(frames.obs)               # the same (an Encoder is a callable)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from stages.atomic import atomic_path
+from stages.encoders.networks import CHANNEL_NAMES, VOCAB, NetConfig, build_network
+from stages.encoders.train import resolve_device
+
+FORMAT, VERSION = "tdc-maze-encoder", 1
+
+
+class EncoderFileError(ValueError):
+    """An encoder file is missing, unreadable, or does not fit the observations."""
+
+
+def save_encoder(path: str | Path, model: torch.nn.Module, cfg: NetConfig, info: dict) -> None:
+    state = {k: v.detach().cpu().float() if v.is_floating_point() else v.cpu() for k, v in model.state_dict().items()}
+    payload = {"format": FORMAT, "version": VERSION, "config": cfg.to_dict(), "state_dict": state, "info": info}
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+@dataclass
+class Encoder:
+    """A loaded encoder: the network in eval mode and where it came from. Call it to embed."""
+
+    path: Path
+    config: NetConfig
+    network: torch.nn.Module
+    device: torch.device
+    info: dict
+
+    @property
+    def dim(self) -> int:
+        return self.config.embedding_dim
+
+    @property
+    def grid_size(self) -> int:
+        return self.config.grid_size
+
+    def __call__(self, obs: np.ndarray, batch_size: int = 4096) -> np.ndarray:
+        return embed(self, obs, batch_size)
+
+
+def load_encoder(path: str | Path, device: str = "auto") -> Encoder:
+    """Read an encoder file and rebuild its network (eval mode, on `device`)."""
+    path = Path(path)
+    if not path.exists():
+        raise EncoderFileError(f"{path}: no encoder file (run the tdc or vae stage first)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, random bytes, pickled code, ...
+        raise EncoderFileError(f"{path}: not a readable encoder file ({type(e).__name__}: {e})") from e
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise EncoderFileError(f"{path}: not an encoder file (no format '{FORMAT}')")
+    if payload.get("version") != VERSION:
+        raise EncoderFileError(f"{path}: encoder file version {payload.get('version')}, this code reads {VERSION}")
+    try:
+        cfg = NetConfig(**payload["config"])
+        network = build_network(cfg)
+        network.load_state_dict(payload["state_dict"])  # strict: every weight present, every shape right
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise EncoderFileError(f"{path}: encoder file does not rebuild its network ({e})") from e
+    dev = resolve_device(device)
+    return Encoder(path, cfg, network.to(dev).eval(), dev, payload.get("info", {}))
+
+
+def check_observations(obs: np.ndarray, grid_size: int, where: str) -> np.ndarray:
+    """uint8[N, W, W, 3] with every channel value in range, or EncoderFileError naming `where`."""
+    obs = np.asarray(obs)
+    if obs.ndim != 4 or obs.shape[1:] != (grid_size, grid_size, 3):
+        raise EncoderFileError(
+            f"{where}: encoder for {grid_size}x{grid_size} grids (uint8[N, {grid_size}, {grid_size}, 3]); "
+            f"got observations of shape {obs.shape}"
+        )
+    if obs.dtype != np.uint8:
+        raise EncoderFileError(f"{where}: observations must be uint8, got {obs.dtype}")
+    for c, (name, vocab) in enumerate(zip(CHANNEL_NAMES, VOCAB)):
+        if len(obs) and obs[..., c].max() >= vocab:
+            raise EncoderFileError(f"{where}: {name} channel value {obs[..., c].max()} outside 0..{vocab - 1}")
+    return obs
+
+
+def embed(encoder: Encoder | str | Path, obs: np.ndarray, batch_size: int = 4096) -> np.ndarray:
+    """Embed observations: uint8[N, W, W, 3] → float32[N, d].
+
+    `encoder` is an `Encoder` or the path of an encoder file. Runs in eval mode
+    (batch norm uses its running statistics, so each frame's embedding does not
+    depend on the others), in fp32, without gradients, `batch_size` frames per
+    call. TDC: d = 256, the trunk φ; VAE: d = 32, the posterior mean.
+    """
+    if not isinstance(encoder, Encoder):
+        encoder = load_encoder(encoder)
+    obs = check_observations(obs, encoder.grid_size, str(encoder.path))
+    net = encoder.network.eval()
+    out = np.empty((len(obs), encoder.dim), dtype=np.float32)
+    with torch.inference_mode():
+        for s in range(0, len(obs), batch_size):
+            x = torch.tensor(obs[s : s + batch_size], device=encoder.device)
+            out[s : s + len(x)] = net.embed(x).float().cpu().numpy()
+    return out

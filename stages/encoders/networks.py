@@ -1,0 +1,221 @@
+"""The encoder networks of the paper's §4.2: embedding trunk, TDC classifier, VAE.
+
+Shapes (N frames, W = grid size, C = `channels`, d = output size):
+
+    obs      uint8[N, W, W, 3]   minigrid encoding (object, colour, state), [x][y][channel]
+    embed    float[N, W, W, 24]  one learned 8-d embedding per channel, stacked (the paper's "24 channels")
+    conv ×3  conv3×3–BN–ReLU: 24→C/2, C/2→C (↓2), C→C (↓2); ↓ = max-pool or stride 2 (`downsample`)
+    res ×3   residual blocks at C channels, W/4 × W/4
+    fc       flatten → d (TDC: 256; VAE: 2·32 for the latent mean and log-variance)
+
+The paper's text and its public code differ; this follows the text (see
+`PAPER_CODE_DIFFERENCES`, which the stages copy into their reports).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+#: Values each observation channel can take: minigrid's 11 object types, 6 colours,
+#: and the state channel, which holds a door's state (0 open, 1 closed, 2 locked)
+#: or, on the agent's cell, its direction (0–3).
+VOCAB = (11, 6, 4)
+CHANNEL_NAMES = ("object", "colour", "state")
+EMBED_DIM = 8  # per channel, the paper's text
+
+PAPER_CODE_DIFFERENCES = [
+    "3 residual blocks after the conv blocks (paper text); the public code had none",
+    "embedding = one linear layer to 256 (paper text); the public code had FC->256->256, "
+    "then mean-subtraction and L2 normalisation",
+    "classifier = product -> Linear 256 -> ReLU -> Linear K (paper text); the public code added dropout 0.5",
+    "batch 128 (paper text); the public code used 64",
+    "state-channel embedding has 4 entries (door states and the agent's 4 directions); "
+    "the public code's Embedding(2, 8) cannot hold directions 2-3",
+]
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Everything needed to rebuild a network; saved inside every encoder file."""
+
+    kind: str  # "tdc" or "vae"
+    grid_size: int
+    channels: int = 64
+    embedding_dim: int = 256  # TDC: the embedding; VAE: the latent
+    downsample: str = "maxpool"  # or "stride"
+    residual_blocks: int = 3
+    classes: int = 5  # TDC only: time-difference buckets
+
+    def check(self) -> None:
+        if self.kind not in ("tdc", "vae"):
+            raise ValueError(f"kind = {self.kind!r}: must be 'tdc' or 'vae'")
+        if self.grid_size % 4:
+            raise ValueError(f"grid_size = {self.grid_size}: two ↓2 steps need a multiple of 4")
+        if self.downsample not in ("maxpool", "stride"):
+            raise ValueError(f"downsample = {self.downsample!r}: must be 'maxpool' or 'stride'")
+        if self.channels % 2 or self.channels < 2:
+            raise ValueError(f"channels = {self.channels}: must be an even number ≥ 2")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class CellEmbedding(nn.Module):
+    """Per-channel `nn.Embedding(vocab, 8)`, concatenated: uint8[N, W, W, 3] → [N, 24, W, W].
+
+    `fast=True` computes the same map as a multi-hot vector times the block-diagonal
+    matrix of the three tables: a dense matmul instead of three gathers, whose
+    backward (a scatter-add) is slow on CPU (DESIGN.md §7). Both give the same
+    numbers from the same weights; the output is channels-last in memory.
+    """
+
+    def __init__(self, fast: bool = True):
+        super().__init__()
+        self.tables = nn.ModuleList(nn.Embedding(v, EMBED_DIM) for v in VOCAB)
+        self.fast = fast
+        offsets = torch.tensor([0, VOCAB[0], VOCAB[0] + VOCAB[1]])
+        self.register_buffer("offsets", offsets, persistent=False)
+
+    @property
+    def out_channels(self) -> int:
+        return EMBED_DIM * len(VOCAB)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.long()
+        if self.fast:
+            weight = torch.block_diag(*(t.weight for t in self.tables))  # [21, 24]
+            multi_hot = weight.new_zeros(*x.shape[:-1], sum(VOCAB))  # [N, W, W, 21], three ones per cell
+            out = multi_hot.scatter_(-1, x + self.offsets, 1.0) @ weight
+        else:
+            out = torch.cat([t(x[..., i]) for i, t in enumerate(self.tables)], dim=-1)
+        return out.permute(0, 3, 1, 2)  # NHWC memory viewed as NCHW = channels-last
+
+
+def conv_block(cin: int, cout: int, down: str | None) -> nn.Sequential:
+    """conv3×3 – BN – ReLU, optionally halving the grid (max-pool or stride 2)."""
+    stride = 2 if down == "stride" else 1
+    layers: list[nn.Module] = [
+        nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),  # BN makes a bias redundant
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    ]
+    if down == "maxpool":
+        layers.append(nn.MaxPool2d(2))
+    return nn.Sequential(*layers)
+
+
+class ResidualBlock(nn.Module):
+    """x + BN(conv(ReLU(BN(conv(x))))), then ReLU: the ResNet basic block."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c, c, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(c)
+        self.conv2 = nn.Conv2d(c, c, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(c)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.bn1(self.conv1(x)), inplace=True)
+        return F.relu(x + self.bn2(self.conv2(y)), inplace=True)
+
+
+class Trunk(nn.Module):
+    """The paper's embedding network: observations → a flat feature vector of size `out`."""
+
+    def __init__(self, cfg: NetConfig, out: int, fast: bool = True):
+        super().__init__()
+        c = cfg.channels
+        self.embed = CellEmbedding(fast)
+        self.convs = nn.Sequential(
+            conv_block(self.embed.out_channels, c // 2, None),
+            conv_block(c // 2, c, cfg.downsample),
+            conv_block(c, c, cfg.downsample),
+            *(ResidualBlock(c) for _ in range(cfg.residual_blocks)),
+        )
+        self.fc = nn.Linear(c * (cfg.grid_size // 4) ** 2, out)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.convs(self.embed(obs)).flatten(1))
+
+
+class TDC(nn.Module):
+    """Temporal-distance classifier: φ(a) ⊙ φ(b) → Linear 256 → ReLU → Linear K."""
+
+    def __init__(self, cfg: NetConfig, fast: bool = True):
+        super().__init__()
+        self.cfg = cfg
+        self.phi = Trunk(cfg, cfg.embedding_dim, fast)
+        self.head = nn.Sequential(nn.Linear(cfg.embedding_dim, 256), nn.ReLU(inplace=True), nn.Linear(256, cfg.classes))
+
+    def embed(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.phi(obs)
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        # One trunk pass over both frames: twice the batch, half the calls.
+        za, zb = self.phi(torch.cat([a, b])).chunk(2)
+        return self.head(za * zb)
+
+
+class VAE(nn.Module):
+    """Variational autoencoder over single frames; the latent mean is its embedding.
+
+    The decoder mirrors the trunk: Linear → C × W/4 × W/4, three residual blocks,
+    two ×2 upsampling conv blocks, and a 1×1 conv to logits for every cell and
+    channel (11 + 6 + 4 classes), so reconstruction is a categorical
+    cross-entropy per cell and channel.
+    """
+
+    def __init__(self, cfg: NetConfig, fast: bool = True):
+        super().__init__()
+        self.cfg = cfg
+        c, self.side = cfg.channels, cfg.grid_size // 4
+        self.encoder = Trunk(cfg, 2 * cfg.embedding_dim, fast)
+        self.fc = nn.Linear(cfg.embedding_dim, c * self.side**2)
+        self.decoder = nn.Sequential(
+            *(ResidualBlock(c) for _ in range(cfg.residual_blocks)),
+            nn.Upsample(scale_factor=2),
+            conv_block(c, c, None),
+            nn.Upsample(scale_factor=2),
+            conv_block(c, c // 2, None),
+            nn.Conv2d(c // 2, sum(VOCAB), 1),
+        )
+
+    def posterior(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_var = self.encoder(obs).chunk(2, dim=1)
+        return mean, log_var
+
+    def embed(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.posterior(obs)[0]
+
+    def decode(self, z: torch.Tensor) -> list[torch.Tensor]:
+        """Latents [N, d] → per-channel logits, [N, vocab_c, W, W] for each channel c."""
+        h = self.fc(z).view(len(z), self.cfg.channels, self.side, self.side)
+        return list(self.decoder(h).split(VOCAB, dim=1))
+
+    def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None):
+        mean, log_var = self.posterior(obs)
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        z = mean + noise * (0.5 * log_var).exp()
+        return self.decode(z), mean, log_var
+
+
+def vae_loss(logits: list[torch.Tensor], obs: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor):
+    """Negative ELBO per frame (nats), and its reconstruction part.
+
+    Reconstruction: cross-entropy summed over the W·W cells and 3 channels;
+    KL(q(z|x) ‖ N(0, I)) summed over latent dimensions; both averaged over frames.
+    """
+    target = obs.long()
+    recon = sum(F.cross_entropy(lg.float(), target[..., i], reduction="sum") for i, lg in enumerate(logits)) / len(obs)
+    mean, log_var = mean.float(), log_var.float()
+    kl = 0.5 * (mean.pow(2) + log_var.exp() - 1 - log_var).sum(1).mean()
+    return recon + kl, recon, kl
+
+
+def build_network(cfg: NetConfig, fast: bool = True) -> nn.Module:
+    cfg.check()
+    return (TDC if cfg.kind == "tdc" else VAE)(cfg, fast)

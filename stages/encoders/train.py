@@ -1,0 +1,277 @@
+"""The training loop both encoders share: runtime choice, epochs, checkpoints, early stopping.
+
+Data lives in memory as tensors on the training device (frames once as
+uint8[F, W, W, 3], samples as index arrays); a batch is gathered by indexing, so
+there is no data loader and no copy per sample. The batch order of epoch e is a
+function of (seed, e) alone, and every epoch ends with a checkpoint holding the
+model, the optimiser and the early-stopping state: an interrupted run resumed
+from it gives the same weights as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from stages.atomic import atomic_path
+from stages.params import EncoderParams
+
+# ---------------------------------------------------------------- runtime
+
+
+def cpu_has_bf16() -> bool:
+    """Does this CPU have native bf16 arithmetic (AVX512-BF16 or AMX)?
+
+    oneDNN runs bf16 on any AVX-512 CPU, but without these units it emulates it
+    and is slower than fp32; so ask the CPU, not only torch.
+    """
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    native = " avx512_bf16" in flags or " amx_bf16" in flags
+    return native and torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """Where and how the networks run. `plain()` is the benchmark's baseline."""
+
+    device: torch.device
+    bf16: bool  # autocast matmuls and convolutions to bfloat16 (weights stay fp32)
+    channels_last: bool  # NHWC memory: what oneDNN and tensor cores want
+    fast_embedding: bool  # networks.CellEmbedding(fast=...)
+    fused_adam: bool
+
+    def autocast(self):
+        if not self.bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=torch.bfloat16)
+
+    def prepare(self, model: torch.nn.Module) -> torch.nn.Module:
+        model = model.to(self.device)
+        return model.to(memory_format=torch.channels_last) if self.channels_last else model
+
+    def describe(self) -> dict:
+        return {
+            "device": str(self.device),
+            "precision": "bf16 autocast" if self.bf16 else "fp32",
+            "channels_last": self.channels_last,
+            "threads": torch.get_num_threads() if self.device.type == "cpu" else None,
+        }
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device = cuda, but torch sees no CUDA device (use device: auto)")
+    return torch.device(name)
+
+
+def resolve_runtime(params: EncoderParams, plain: bool = False) -> Runtime:
+    """The runtime `params` ask for; `plain=True`: fp32, eager defaults (the baseline)."""
+    device = resolve_device(params.device)
+    if device.type == "cpu":
+        # One thread per core; more oversubscribes the 2-core machine (DESIGN.md §7).
+        torch.set_num_threads(params.threads or os.cpu_count() or 1)
+    else:
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
+        torch.backends.cudnn.benchmark = False
+        torch.backends.cudnn.deterministic = True
+    if plain:
+        return Runtime(device, bf16=False, channels_last=False, fast_embedding=False, fused_adam=False)
+    if params.precision == "auto":
+        bf16 = torch.cuda.is_bf16_supported() if device.type == "cuda" else cpu_has_bf16()
+    else:
+        bf16 = params.precision == "bf16"
+    return Runtime(device, bf16=bf16, channels_last=True, fast_embedding=True, fused_adam=True)
+
+
+# ---------------------------------------------------------------- tasks
+
+
+class Task(Protocol):
+    """What `fit` trains: a self-supervised objective over in-memory samples."""
+
+    name: str  # "tdc" or "vae"
+    unit: str  # what one sample is, for the progress bar ("pair", "frame")
+    train_size: int
+
+    def train_loss(
+        self, model: torch.nn.Module, idx: torch.Tensor, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean loss, summed accuracy) on training samples `idx`: accuracy per sample, summed."""
+        ...
+
+    def evaluate(self, model: torch.nn.Module, split: str) -> dict:
+        """At least {"loss", "acc"} over a whole split, in eval mode."""
+        ...
+
+    def score(self, metrics: dict) -> float:
+        """The early-stopping score of an evaluation (higher is better)."""
+        ...
+
+
+def epoch_order(seed: int, epoch: int, n: int, size: int) -> np.ndarray:
+    """Training-sample indices of one epoch: `size` of them (0: n), chained permutations."""
+    size = size or n
+    rng = np.random.default_rng([seed, epoch])
+    parts, have = [], 0
+    while have < size:
+        parts.append(rng.permutation(n))
+        have += n
+    return np.concatenate(parts)[:size]
+
+
+# ---------------------------------------------------------------- loop
+
+
+@dataclass
+class FitState:
+    """Everything a checkpoint holds besides the weights and the optimiser."""
+
+    epoch: int = 0  # epochs completed
+    history: list[dict] = field(default_factory=list)
+    best_score: float = -float("inf")
+    best_epoch: int = 0
+    bad_epochs: int = 0
+    seconds: float = 0.0  # training wall time so far (for the report; not part of the result)
+    samples: int = 0
+    resumed_from: int = 0
+
+
+def save_checkpoint(path: Path, fingerprint: str, model, optimizer, best_state, state: FitState) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(
+            {
+                "fingerprint": fingerprint,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "best_state": best_state,
+                "state": state.__dict__,
+            },
+            tmp,
+        )
+
+
+def load_checkpoint(path: Path, fingerprint: str) -> dict | None:
+    """The checkpoint at `path` if it belongs to this very run (same params and data), else None."""
+    if not path.exists():
+        return None
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a checkpoint is a cache: a broken one is discarded, not fatal
+        print(f"{path}: unreadable checkpoint ignored ({type(e).__name__}: {e})")
+        return None
+    if not isinstance(ckpt, dict) or ckpt.get("fingerprint") != fingerprint:
+        print(f"{path}: checkpoint of other params or data ignored; starting afresh")
+        return None
+    return ckpt
+
+
+def fit(
+    model: torch.nn.Module,
+    task: Task,
+    params: EncoderParams,
+    runtime: Runtime,
+    checkpoint: Path | None = None,
+    fingerprint: str = "",
+    progress: bool = False,
+    on_epoch_end: Callable[[int, dict], None] | None = None,
+) -> FitState:
+    """Train `model` on `task`; leave it holding the weights of its best validation epoch.
+
+    Resumes from `checkpoint` when it holds an earlier run with the same
+    `fingerprint`, and writes one there after every epoch. Early stopping:
+    after `params.patience` epochs without a better validation score.
+    """
+    opt_kwargs = {"fused": True} if runtime.fused_adam else {}
+    optimizer = torch.optim.Adam(model.parameters(), lr=params.lr, **opt_kwargs)
+    state, best_state = FitState(), None
+    ckpt = load_checkpoint(checkpoint, fingerprint) if checkpoint else None
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        best_state, state = ckpt["best_state"], FitState(**ckpt["state"])
+        state.resumed_from = state.epoch
+        if progress:
+            print(f"{checkpoint}: resuming after epoch {state.epoch}")
+    while state.epoch < params.epochs and state.bad_epochs < params.patience:
+        epoch = state.epoch + 1
+        t0 = time.perf_counter()
+        order = torch.from_numpy(epoch_order(params.seed, epoch, task.train_size, params.epoch_size))
+        order = order.to(runtime.device)
+        generator = torch.Generator(runtime.device).manual_seed(params.seed * 100_003 + epoch)
+        train = _train_epoch(model, task, optimizer, runtime, order, params.batch_size, generator, epoch, progress)
+        model.eval()
+        with torch.inference_mode(), runtime.autocast():
+            val = task.evaluate(model, "val")
+        state.seconds += time.perf_counter() - t0
+        state.samples += len(order)
+        row = {
+            "epoch": epoch,
+            "train_loss": train["loss"],
+            "train_acc": train["acc"],
+            "val_loss": val["loss"],
+            "val_acc": val["acc"],
+        }
+        state.history.append(row)
+        score = task.score(val)
+        if score > state.best_score:
+            state.best_score, state.best_epoch, state.bad_epochs = score, epoch, 0
+            best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.state_dict().items()})
+        else:
+            state.bad_epochs += 1
+        state.epoch = epoch
+        if progress:
+            print(
+                f"{task.name} epoch {epoch}/{params.epochs}: train loss {row['train_loss']:.4f} "
+                f"acc {row['train_acc']:.4f} | val loss {row['val_loss']:.4f} acc {row['val_acc']:.4f} "
+                f"| {time.perf_counter() - t0:.0f} s"
+            )
+        if checkpoint:
+            save_checkpoint(checkpoint, fingerprint, model, optimizer, best_state, state)
+        if on_epoch_end is not None:
+            on_epoch_end(epoch, row)
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    return state
+
+
+def _train_epoch(model, task: Task, optimizer, runtime: Runtime, order, batch_size, generator, epoch, progress):
+    model.train()
+    loss_sum = torch.zeros((), device=runtime.device)
+    correct = torch.zeros((), device=runtime.device)
+    seen, n = 0, len(order)
+    # A last batch of one sample cannot be batch-normalised; fold it into the one before.
+    starts = list(range(0, n, batch_size))
+    if len(starts) > 1 and n - starts[-1] < 2:
+        starts.pop()
+    bar = tqdm(total=n, desc=f"{task.name} epoch {epoch}", unit=task.unit, unit_scale=True, disable=not progress)
+    for k, s in enumerate(starts):
+        idx = order[s : starts[k + 1] if k + 1 < len(starts) else n]
+        with runtime.autocast():
+            loss, hits = task.train_loss(model, idx, generator)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        loss_sum += loss.detach() * len(idx)
+        correct += hits
+        seen += len(idx)
+        bar.update(len(idx))
+        if progress and k % 50 == 0:  # a host sync; rarely
+            bar.set_postfix(loss=f"{loss_sum.item() / seen:.4f}", acc=f"{correct.item() / seen:.4f}")
+    bar.close()
+    return {"loss": loss_sum.item() / seen, "acc": correct.item() / seen}

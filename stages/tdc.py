@@ -1,0 +1,196 @@
+"""Stage `tdc`: the temporal-distance classifier of one dataset (the paper's task 1, §4.2).
+
+Trains φ (stages/encoders/networks.py: per-channel embeddings, three conv–BN–ReLU
+blocks, three residual blocks, 256-d) jointly with the classifier φ(a) ⊙ φ(b) →
+MLP → bucket, by cross-entropy on the train pairs, Adam, early stopping on
+validation accuracy; scores the test pairs overall, per bucket, within and
+across mazes, beside the pairs stage's oracle ceiling and the paper's Table 1.
+
+    python -m stages.tdc maze16_10k              # what `dvc repro` runs
+
+Writes `data/encoders/<dataset>/tdc.pt` (stages/encoders/files.py) and
+`reports/encoders/<dataset>/tdc/{metrics.json, curves.tsv, confusion.png}`.
+An interrupted run resumes from `data/encoders/<dataset>/.tdc.ckpt`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from stages.atomic import write_json
+from stages.encoders.data import EncoderData, fingerprint, load_encoder_data
+from stages.encoders.files import save_encoder
+from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
+from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, write_curves
+from stages.encoders.train import Runtime, fit, resolve_runtime
+from stages.pairs import PairSplit
+from stages.params import DatasetParams, TdcParams, load_params
+
+
+class PairTask:
+    """Classify the time-difference bucket of frame pairs; samples are rows of the pair splits."""
+
+    name, unit = "tdc", "pair"
+
+    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int):
+        dev = runtime.device
+        self.obs = torch.from_numpy(np.ascontiguousarray(data.frames.obs)).to(dev)  # uint8[F, W, W, 3], once
+        self.splits = {
+            s: tuple(torch.tensor(np.asarray(x, dtype=np.int64), device=dev) for x in (p.a, p.b, p.bucket))
+            for s, p in data.pairs.items()
+        }
+        self.train_size = len(data.pairs["train"])
+        self.eval_batch_size = eval_batch_size
+
+    def train_loss(self, model, idx, generator):
+        a, b, y = (x[idx] for x in self.splits["train"])
+        logits = model(self.obs[a], self.obs[b]).float()
+        return F.cross_entropy(logits, y), (logits.argmax(1) == y).sum()
+
+    def predict(self, model, split: str) -> tuple[np.ndarray, float]:
+        """Predicted buckets of a whole split and the mean cross-entropy (call in eval/inference mode)."""
+        a, b, y = self.splits[split]
+        preds, loss = [], 0.0
+        for s in range(0, len(a), self.eval_batch_size):
+            sl = slice(s, s + self.eval_batch_size)
+            logits = model(self.obs[a[sl]], self.obs[b[sl]]).float()
+            loss += F.cross_entropy(logits, y[sl], reduction="sum").item()
+            preds.append(logits.argmax(1).cpu())
+        return torch.cat(preds).numpy(), loss / len(a)
+
+    def evaluate(self, model, split: str) -> dict:
+        pred, loss = self.predict(model, split)
+        return {"loss": loss, "acc": float((pred == self.splits[split][2].cpu().numpy()).mean())}
+
+    def score(self, metrics: dict) -> float:
+        return metrics["acc"]
+
+
+def test_metrics(pred: np.ndarray, pairs: PairSplit, labels: list[str]) -> dict:
+    hit = pred == pairs.bucket
+    acc = lambda sel: round(float(hit[sel].mean()), 4) if sel.any() else None  # noqa: E731
+    return {
+        "pairs": len(hit),
+        "accuracy": acc(np.ones_like(hit)),
+        "per_bucket": {lab: acc(pairs.bucket == k) for k, lab in enumerate(labels)},
+        "within_maze": acc(pairs.same_maze),
+        "cross_maze": acc(~pairs.same_maze),
+        "cross_maze_pairs": int((~pairs.same_maze).sum()),
+    }
+
+
+def read_oracle(pairs_report: Path | None) -> dict | None:
+    """The pairs stage's oracle accuracy per split (the ceiling beside the TDC's)."""
+    if pairs_report is None or not Path(pairs_report).exists():
+        return None
+    report = json.loads(Path(pairs_report).read_text())
+    return {s: report[s]["oracle_accuracy"] for s in ("train", "val", "test") if s in report}
+
+
+def run_tdc(
+    dataset: DatasetParams,
+    buckets: list[list[int]],
+    params: TdcParams,
+    frames_path: Path,
+    pairs_dir: Path,
+    out_path: Path,
+    report_dir: Path,
+    pairs_report: Path | None = None,
+    progress: bool = False,
+    on_epoch_end: Callable[[int, dict], None] | None = None,
+) -> dict:
+    """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
+    out_path, report_dir = Path(out_path), Path(report_dir)
+    data = load_encoder_data(frames_path, pairs_dir, dataset.grid_size)
+    labels = ["-".join(map(str, b)) for b in buckets]
+    top = max(int(p.bucket.max()) for p in data.pairs.values())
+    if top >= len(buckets):
+        raise ValueError(f"{pairs_dir}: pairs hold bucket {top}, but pairs.buckets lists {len(buckets)} buckets")
+    runtime = resolve_runtime(params)
+    cfg = NetConfig(
+        kind="tdc",
+        grid_size=dataset.grid_size,
+        channels=params.channels,
+        embedding_dim=params.embedding_dim,
+        downsample=params.downsample,
+        classes=len(buckets),
+    )
+    torch.manual_seed(params.seed)
+    model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
+    task = PairTask(data, runtime, params.eval_batch_size)
+    # Epochs and patience are left out: a resumed run may be given a longer budget.
+    skip = ("eval_batch_size", "threads", "epochs", "patience")
+    train_params = {k: v for k, v in asdict(params).items() if k not in skip}
+    key = fingerprint(train_params, cfg.to_dict(), buckets, data.digest(), runtime.describe()["precision"])
+    checkpoint = out_path.with_name(f".{out_path.stem}.ckpt")
+    state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
+
+    with torch.inference_mode(), runtime.autocast():
+        pred, test_loss = task.predict(model, "test")
+    test = {"loss": round(test_loss, 4), **test_metrics(pred, data.pairs["test"], labels)}
+    oracle = read_oracle(pairs_report)
+    metrics = {
+        "dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes},
+        "test": test,
+        "oracle_test": oracle["test"] if oracle else None,
+        "paper_table1": PAPER_TABLE1.get((dataset.grid_size, dataset.mazes)),
+        "best_val_accuracy": round(state.best_score, 4),
+        "best_epoch": state.best_epoch,
+        "epochs_run": state.epoch,
+        "stopped_early": state.epoch < params.epochs,
+        "train_pairs_seen": state.samples,
+        "network": cfg.to_dict(),
+        "differences_from_public_code": PAPER_CODE_DIFFERENCES,
+        # Wall time varies run to run (the rest of this file does not).
+        "timing": {
+            "train_seconds": round(state.seconds, 1),
+            "pairs_per_second": round(state.samples / max(state.seconds, 1e-9), 1),
+            **runtime.describe(),
+        },
+    }
+    info = {"dataset": asdict(dataset), "params": asdict(params), "buckets": buckets, "best_epoch": state.best_epoch}
+    save_encoder(out_path, model, cfg, info)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    write_curves(report_dir / "curves.tsv", state.history)
+    title = f"TDC test confusion, {dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}: acc {test['accuracy']:.1%}"
+    confusion_png(report_dir / "confusion.png", confusion(data.pairs["test"].bucket, pred, len(labels)), labels, title)
+    write_json(report_dir / "metrics.json", metrics)
+    checkpoint.unlink(missing_ok=True)  # the run is complete; nothing to resume
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
+    parser.add_argument("--params", default="params.yaml")
+    args = parser.parse_args(argv)
+    params = load_params(args.params)
+    name = args.dataset
+    metrics = run_tdc(
+        params.dataset(name),
+        params.pairs.buckets,
+        params.tdc,
+        Path("data/demos") / name / "frames.parquet",
+        Path("data/pairs") / name,
+        Path("data/encoders") / name / "tdc.pt",
+        Path("reports/encoders") / name / "tdc",
+        pairs_report=Path("reports/pairs") / f"{name}.json",
+        progress=True,
+    )
+    t, o = metrics["test"], metrics["oracle_test"] or {}
+    print(
+        f"{name} tdc: test accuracy {t['accuracy']} (within maze {t['within_maze']}, cross {t['cross_maze']}); "
+        f"oracle {o.get('all')}; paper {metrics['paper_table1']}"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,196 @@
+"""Stage `vae`: the baseline encoder of one dataset, a VAE over single frames (the paper's §3, §4.2).
+
+The encoder is the TDC's trunk with a 2·32-d head (latent mean and
+log-variance); the decoder reconstructs the categorical grid, scored by a
+cross-entropy per cell and channel; the loss is the negative ELBO. The latent
+mean is the VAE embedding. Samples are the frames the pairs of each split touch
+(with `pairs.split: maze`, test frames come from mazes never trained on).
+
+    python -m stages.vae maze16_10k              # what `dvc repro` runs
+
+Writes `data/encoders/<dataset>/vae.pt` (stages/encoders/files.py) and
+`reports/encoders/<dataset>/vae/{metrics.json, curves.tsv, reconstructions.png}`.
+An interrupted run resumes from `data/encoders/<dataset>/.vae.ckpt`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from stages.atomic import atomic_path, write_json
+from stages.encoders.data import EncoderData, fingerprint, load_encoder_data
+from stages.encoders.files import save_encoder
+from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
+from stages.encoders.report import write_curves
+from stages.encoders.train import Runtime, fit, resolve_runtime
+from stages.params import DatasetParams, VaeParams, load_params
+
+EVAL_SEED = 12345  # the posterior samples of evaluation: fixed, so scores are reproducible
+
+
+def cell_hits(logits: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per frame: fraction of cells with all 3 channels right; per channel: right cells (summed)."""
+    right = torch.stack([lg.argmax(1) == obs[..., i].long() for i, lg in enumerate(logits)], -1)  # [N, W, W, 3]
+    return right.all(-1).float().mean((1, 2)), right.float().mean((1, 2)).sum(0)
+
+
+class FrameTask:
+    """Reconstruct single frames; samples are the frames of each split."""
+
+    name, unit = "vae", "frame"
+
+    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int):
+        dev = runtime.device
+        self.obs = torch.from_numpy(np.ascontiguousarray(data.frames.obs)).to(dev)
+        self.splits = {s: torch.from_numpy(data.split_frames(s)).to(dev) for s in data.pairs}
+        self.train_size = len(self.splits["train"])
+        self.eval_batch_size = eval_batch_size
+        self.device = dev
+
+    def train_loss(self, model, idx, generator):
+        x = self.obs[self.splits["train"][idx]]
+        logits, mean, log_var = model(x, generator)
+        loss, _, _ = vae_loss(logits, x, mean, log_var)
+        return loss, cell_hits(logits, x)[0].sum()
+
+    def evaluate(self, model, split: str) -> dict:
+        """Negative ELBO (one posterior sample, fixed seed), its parts, and accuracy of the mean's decoding."""
+        frames = self.splits[split]
+        generator = torch.Generator(self.device).manual_seed(EVAL_SEED)
+        total = {"loss": 0.0, "recon": 0.0, "kl": 0.0, "acc": 0.0}
+        channel = torch.zeros(3)
+        for s in range(0, len(frames), self.eval_batch_size):
+            x = self.obs[frames[s : s + self.eval_batch_size]]
+            logits, mean, log_var = model(x, generator)
+            loss, recon, kl = vae_loss(logits, x, mean, log_var)
+            cells, per_channel = cell_hits(model.decode(mean), x)
+            for k, v in (("loss", loss), ("recon", recon), ("kl", kl)):
+                total[k] += v.item() * len(x)
+            total["acc"] += cells.sum().item()
+            channel += per_channel.float().cpu()
+        n = len(frames)
+        out = {k: v / n for k, v in total.items()}
+        out["channel_acc"] = {c: float(channel[i] / n) for i, c in enumerate(CHANNEL_NAMES)}
+        out["frames"] = n
+        return out
+
+    def score(self, metrics: dict) -> float:
+        return -metrics["loss"]
+
+
+def reconstruction_png(path: Path, model, task: FrameTask, n: int = 8, tile_px: int = 8) -> None:
+    """Top row: n test frames; bottom row: the decoding of their latent means."""
+    from PIL import Image
+
+    from stages.world.render import render_frames
+
+    frames = task.splits["test"]
+    pick = frames[torch.linspace(0, len(frames) - 1, min(n, len(frames))).long()]
+    x = task.obs[pick]
+    with torch.inference_mode():
+        logits = model.decode(model.embed(x))
+    recon = torch.stack([lg.argmax(1) for lg in logits], -1).to(torch.uint8)
+    top, bottom = (render_frames(t.cpu().numpy(), tile_px) for t in (x, recon))
+    grid = np.concatenate([np.concatenate(list(top), 1), np.concatenate(list(bottom), 1)], 0)
+    with atomic_path(path) as tmp:
+        Image.fromarray(grid).save(tmp, format="PNG")
+
+
+def run_vae(
+    dataset: DatasetParams,
+    params: VaeParams,
+    frames_path: Path,
+    pairs_dir: Path,
+    out_path: Path,
+    report_dir: Path,
+    progress: bool = False,
+    on_epoch_end: Callable[[int, dict], None] | None = None,
+) -> dict:
+    """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
+    out_path, report_dir = Path(out_path), Path(report_dir)
+    data = load_encoder_data(frames_path, pairs_dir, dataset.grid_size)
+    runtime = resolve_runtime(params)
+    cfg = NetConfig(
+        kind="vae",
+        grid_size=dataset.grid_size,
+        channels=params.channels,
+        embedding_dim=params.latent_dim,
+        downsample=params.downsample,
+    )
+    torch.manual_seed(params.seed)
+    model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
+    task = FrameTask(data, runtime, params.eval_batch_size)
+    skip = ("eval_batch_size", "threads", "epochs", "patience")  # a resumed run may get a longer budget
+    train_params = {k: v for k, v in asdict(params).items() if k not in skip}
+    key = fingerprint(train_params, cfg.to_dict(), data.digest(), runtime.describe()["precision"])
+    checkpoint = out_path.with_name(f".{out_path.stem}.ckpt")
+    state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
+
+    with torch.inference_mode(), runtime.autocast():
+        test = task.evaluate(model, "test")
+    cells = dataset.grid_size**2 * 3
+    metrics = {
+        "dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes},
+        "test": {
+            "frames": test["frames"],
+            "neg_elbo": round(test["loss"], 4),
+            "reconstruction_loss": round(test["recon"], 4),  # nats per frame
+            "reconstruction_loss_per_cell_channel": round(test["recon"] / cells, 6),
+            "kl": round(test["kl"], 4),
+            "cell_accuracy": round(test["acc"], 4),  # cells with all three channels right
+            "channel_accuracy": {k: round(v, 4) for k, v in test["channel_acc"].items()},
+        },
+        "best_val_neg_elbo": round(-state.best_score, 4),
+        "best_epoch": state.best_epoch,
+        "epochs_run": state.epoch,
+        "stopped_early": state.epoch < params.epochs,
+        "train_frames": task.train_size,
+        "train_frames_seen": state.samples,
+        "network": cfg.to_dict(),
+        "differences_from_public_code": ["the public code has no VAE; trunk as the TDC's"] + PAPER_CODE_DIFFERENCES[:2],
+        "timing": {
+            "train_seconds": round(state.seconds, 1),
+            "frames_per_second": round(state.samples / max(state.seconds, 1e-9), 1),
+            **runtime.describe(),
+        },
+    }
+    info = {"dataset": asdict(dataset), "params": asdict(params), "best_epoch": state.best_epoch}
+    save_encoder(out_path, model, cfg, info)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    write_curves(report_dir / "curves.tsv", state.history)
+    reconstruction_png(report_dir / "reconstructions.png", model, task)
+    write_json(report_dir / "metrics.json", metrics)
+    checkpoint.unlink(missing_ok=True)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
+    parser.add_argument("--params", default="params.yaml")
+    args = parser.parse_args(argv)
+    params = load_params(args.params)
+    name = args.dataset
+    metrics = run_vae(
+        params.dataset(name),
+        params.vae,
+        Path("data/demos") / name / "frames.parquet",
+        Path("data/pairs") / name,
+        Path("data/encoders") / name / "vae.pt",
+        Path("reports/encoders") / name / "vae",
+        progress=True,
+    )
+    t = metrics["test"]
+    print(
+        f"{name} vae: test -ELBO {t['neg_elbo']}, reconstruction {t['reconstruction_loss']}, cells {t['cell_accuracy']}"
+    )
+
+
+if __name__ == "__main__":
+    main()
