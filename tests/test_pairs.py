@@ -155,3 +155,25 @@ def test_read_pairs_errors(demos_dir, tmp_path):
         read_pairs(tmp_path / "pairs" / "train", num_frames=5)
     with pytest.raises(FileNotFoundError, match="no pair shards"):
         read_pairs(tmp_path / "nothing")
+
+
+def test_stage_commands_in_a_fresh_directory(tmp_path, monkeypatch):
+    """`python -m stages.demos <ds>` then `python -m stages.pairs <ds>`, as dvc runs them."""
+    import yaml
+
+    from stages import demos, pairs
+
+    raw = {
+        "datasets": {"tiny": {"grid_size": 8, "mazes": 40, "min_rooms": 1, "max_rooms": 2, "seed": 1}},
+        "demos": {"image_mazes": 1},
+        "pairs": {
+            "sizes": {"train": 2000, "val": 500, "test": 500},
+            "fractions": {"train": 0.5, "val": 0.25, "test": 0.25},
+        },
+    }
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(raw))
+    monkeypatch.chdir(tmp_path)
+    demos.main(["tiny", "--workers", "2"])
+    pairs.main(["tiny"])
+    assert (tmp_path / "reports/pairs/tiny.json").exists()
+    assert len(read_pairs(tmp_path / "data/pairs/tiny/test")) == 500

@@ -127,18 +127,22 @@ def frame_facts(
     _SHARED.update(bounds=np.append(first_frame, len(frames)), obs=frames.obs, cap=cap)
     step = max(1, -(-num_mazes // (8 * workers)))
     tasks = [(m, min(m + step, num_mazes)) for m in range(0, num_mazes, step)]
+    parts = []
     bar = tqdm(total=num_mazes, desc="oracle", unit="maze", disable=not progress)
     try:
         if workers > 1 and len(tasks) > 1:
             distances_to(*maze_tables(frames.obs[0])[:2], np.zeros(1, np.int64))  # compile before forking
             with multiprocessing.get_context("fork").Pool(workers) as pool:
-                chunks = [bar.update(t[1] - t[0]) or c for t, c in zip(tasks, pool.imap(_facts_of_mazes, tasks))]
+                for (lo, hi), chunk in zip(tasks, pool.imap(_facts_of_mazes, tasks)):
+                    parts += chunk
+                    bar.update(hi - lo)
         else:
-            chunks = [bar.update(t[1] - t[0]) or _facts_of_mazes(t) for t in tasks]
+            for lo, hi in tasks:
+                parts += _facts_of_mazes((lo, hi))
+                bar.update(hi - lo)
     finally:
         _SHARED.clear()
         bar.close()
-    parts = [f for chunk in chunks for f in chunk]
     return FrameFacts(*(np.concatenate([p[i] for p in parts]) if parts else np.empty(0) for i in range(3)))
 
 
