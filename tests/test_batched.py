@@ -163,3 +163,38 @@ def test_bad_actions_and_arguments():
     disabled.step(np.array([0]))
     with pytest.raises(RuntimeError, match="reset them first"):
         disabled.step(np.array([0]))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_load_layout_draws_what_encode_draws(name):
+    """The kernel's in-place drawing of a maze is `MazeLayout.encode()`, agent-free cells included."""
+    from stages.world.maze import OBJ_EMPTY, generate_layout
+
+    kw = ENV_IDS[name]
+    env = BatchedRoomsMazeEnv(num_envs=2, **kw)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        layout = generate_layout(rng, kw["size"], kw["min_rooms"], kw["max_rooms"])
+        env.batch.load_layout(1, layout)
+        want = layout.encode()
+        np.testing.assert_array_equal(env.batch.obs[1], want)
+        want[layout.start_pos] = (OBJ_EMPTY, 0, 0)
+        np.testing.assert_array_equal(env.batch.cells[1], want)
+        assert tuple(env.batch.pos[1]) == layout.start_pos and env.batch.direction[1] == layout.start_dir
+        assert env.batch.num_doors[1] == len(layout.doors)
+        np.testing.assert_array_equal(env.batch.door_pos[1, : len(layout.doors)], layout.doors)
+
+
+def test_returned_arrays_are_fresh_unless_copy_false():
+    """As SyncVectorEnv: a later step never overwrites what an earlier one returned (copy=False: obs may)."""
+    env = BatchedRoomsMazeEnv(num_envs=2, size=8)
+    obs0, _ = env.reset(seed=1)
+    first = env.step(np.array([2, 1]))
+    kept = [x.copy() for x in first[:4]]
+    for _ in range(5):
+        env.step(np.array([1, 1]))
+    for a, b in zip(first[:4], kept):
+        np.testing.assert_array_equal(a, b)
+    shared = BatchedRoomsMazeEnv(num_envs=2, size=8, copy=False)
+    obs, _ = shared.reset(seed=1)
+    assert shared.step(np.array([1, 1]))[0] is obs is shared.batch.obs

@@ -23,7 +23,7 @@ EMPTY = -1
 
 
 @numba.njit(cache=True)
-def _slot(keys, key):
+def slot(keys, key):
     """Where `key` is, or the empty slot where it would go (linear probing)."""
     mask = keys.shape[0] - 1
     # murmur3's finaliser: keys of one state in different mazes differ only in
@@ -42,14 +42,14 @@ def _slot(keys, key):
 @numba.njit(cache=True)
 def _lookup(keys, rows, query, out):
     for i in range(query.shape[0]):
-        h = _slot(keys, query[i])
+        h = slot(keys, query[i])
         out[i] = rows[h] if keys[h] == query[i] else EMPTY
 
 
 @numba.njit(cache=True)
 def _insert(keys, rows, new_keys, new_rows):
     for i in range(new_keys.shape[0]):
-        h = _slot(keys, new_keys[i])
+        h = slot(keys, new_keys[i])
         keys[h] = new_keys[i]
         rows[h] = new_rows[i]
 
@@ -71,7 +71,11 @@ def check_embeddings(emb, n: int, what: str, dim: int | None = None) -> np.ndarr
 
 
 class EmbeddingCache:
-    """state key → row of `self.store` (float32[M, d]), filled by `encoder` on first sight."""
+    """state key → row of `self.store` (float32[M, d]), filled by `encoder` on first sight.
+
+    The task's step kernel probes `keys`/`rows` itself (`slot`) and hands the
+    misses of a step to `insert_new` in one batch.
+    """
 
     def __init__(self, encoder: Encoder, dim: int, capacity: int = 1 << 14):
         self.encoder, self.dim = encoder, dim
@@ -82,22 +86,13 @@ class EmbeddingCache:
         #: Frames passed to the encoder so far (the cost that must not grow with steps).
         self.frames_encoded = 0
 
-    def rows_of(self, keys: np.ndarray, frames: np.ndarray) -> np.ndarray:
-        """int64[N]: rows of these states' embeddings; `frames[i]` is state i's observation."""
-        out = np.empty(len(keys), dtype=np.int64)
-        _lookup(self.keys, self.rows, keys, out)
-        missing = out < 0
-        if missing.any():
-            new, first = np.unique(keys[missing], return_index=True)
-            emb = check_embeddings(
-                self.encoder(frames[np.flatnonzero(missing)[first]]), len(new), "new states", self.dim
-            )
-            self.frames_encoded += len(new)
-            rows = self._append(emb)
-            self._grow(self.size)
-            _insert(self.keys, self.rows, new, rows)
-            _lookup(self.keys, self.rows, keys, out)
-        return out
+    def insert_new(self, keys: np.ndarray, frames: np.ndarray) -> None:
+        """Encode and store states not yet in the table: distinct `keys`, `frames[i]` state i's observation."""
+        emb = check_embeddings(self.encoder(frames), len(keys), "new states", self.dim)
+        self.frames_encoded += len(keys)
+        rows = self._append(emb)
+        self._grow(self.size)
+        _insert(self.keys, self.rows, keys, rows)
 
     def add(self, keys: np.ndarray, emb: np.ndarray) -> None:
         """Store known embeddings of states (the first one of a repeated key wins)."""

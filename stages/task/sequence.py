@@ -45,31 +45,145 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from stages.records import read_frames, read_mazes
-from stages.task.cache import EmbeddingCache, Encoder, check_embeddings, state_keys
-from stages.world.batched import NUM_ACTIONS, MazeBatch, check_actions
+from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
+from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, MazeBatch, as_actions
 from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR
 
 REWARDS = ("sparse", "embedding")
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
 
 
+# ---------------------------------------------------------------- numba kernels
+#
+# The task's step after the maze dynamics (`MazeBatch.step`), in two kernels
+# over all envs: `_visit` finds the states to score and the ones the cache
+# lacks; Python encodes those in one batch; `_settle` pays checkpoints and
+# goals, moves pointers, runs the time limit and fills the outputs. Numpy's
+# many small calls cost ~165 µs per step here; the kernels ~10 µs. They probe
+# the cache's table through `cache.slot`: numba's on-disk cache does not track
+# that file, so after editing `slot` also touch this file (or clear __pycache__).
+
+#: Columns of `MazeSequenceEnv.episode`, int64[N, 6].
+MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
+
+
 @numba.njit(cache=True)
-def _pay(envs, rows, store, checkpoint_emb, pointer, last_paid, tau2, num_checkpoints, hit):
-    """hit[j]: env envs[j]'s state is within tau of its next checkpoint; then move its pointer past it."""
-    for j in range(envs.shape[0]):
-        i = envs[j]
-        p = pointer[i]
-        hit[j] = False
-        if p >= num_checkpoints:
+def _state_key(maze, cells, door_pos, num_doors, agent, size, i):
+    """`cache.state_keys` of env i's state now (doors read from its cells)."""
+    mask = 0
+    for k in range(num_doors[i]):
+        if cells[i, door_pos[i, k, 0], door_pos[i, k, 1], 2] == DOOR_OPEN:
+            mask |= 1 << k
+    return (((maze * 64 + mask) * size + agent[i, AGENT_Y]) * size + agent[i, AGENT_X]) * 4 + agent[i, AGENT_DIR]
+
+
+@numba.njit(cache=True)
+def _visit(
+    episode, resetting, goal, num_mazes, start_key, start_obs, cells, obs, door_pos, num_doors, agent,
+    table, visit, miss_keys, miss_frames,
+):  # fmt: skip
+    """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
+    its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames.
+    Returns how many."""
+    size = cells.shape[1]
+    misses = 0
+    for i in range(resetting.shape[0]):
+        visit[i, 0] = visit[i, 1] = EMPTY
+        if resetting[i]:
             continue
-        d2 = 0.0
-        for k in range(store.shape[1]):
-            diff = store[rows[j], k] - checkpoint_emb[p, k]
-            d2 += diff * diff
-        if d2 < tau2:
-            hit[j] = True
-            last_paid[i] = p
-            pointer[i] = p + 1
+        m = episode[i, MAZE]
+        visit[i, 0] = _state_key(m, cells, door_pos, num_doors, agent, size, i)
+        if goal[i] and m + 1 < num_mazes:
+            visit[i, 1] = start_key[m + 1]
+        for v in range(2):
+            key = visit[i, v]
+            if key == EMPTY or table[slot(table, key)] == key:
+                continue
+            known = False
+            for j in range(misses):
+                known |= miss_keys[j] == key
+            if not known:
+                miss_keys[misses] = key
+                miss_frames[misses] = obs[i] if v == 0 else start_obs[m + 1]
+                misses += 1
+    return misses
+
+
+@numba.njit(cache=True)
+def _pay(episode, i, key, table, rows, store, checkpoint_emb, num_checkpoints, tau2):
+    """Whether env i's state `key` is within tau of its next checkpoint; then move its pointer past it."""
+    p = episode[i, POINTER]
+    if key == EMPTY or p >= num_checkpoints:
+        return False
+    row = rows[slot(table, key)]
+    d2 = 0.0
+    for k in range(store.shape[1]):
+        diff = store[row, k] - checkpoint_emb[p, k]
+        d2 += diff * diff
+    if d2 < tau2:
+        episode[i, LAST_PAID] = p
+        episode[i, POINTER] = p + 1
+        return True
+    return False
+
+
+@numba.njit(cache=True)
+def _settle(
+    episode, resetting, goal, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint,
+    num_mazes, tau2, time_limit, goal_pay, embedding,
+    reward, terminated, truncated, load_envs, load_maze, goal_obs, mazes_solved, max_checkpoint, mean_steps,
+):  # fmt: skip
+    """Rewards, pointers, hand-overs, time limit and episode-end figures of one step; resetting[i] is
+    set where env i's episode ends now (the next step restarts it). Returns how many mazes to load
+    (load_envs[:k] gets maze load_maze[:k]) and how many episodes ended."""
+    num_checkpoints = checkpoint_emb.shape[0] - 1  # its last row is the zero "goal" past the end
+    loads = ends = 0
+    for i in range(resetting.shape[0]):
+        r, term, trunc = 0.0, False, False
+        if resetting[i]:  # NEXT_STEP autoreset: the sequence starts again; the action was ignored
+            episode[i, MAZE] = episode[i, POINTER] = episode[i, IDLE] = 0
+            episode[i, SOLVED] = episode[i, SOLVED_STEPS] = 0
+            episode[i, LAST_PAID] = -1
+            load_envs[loads], load_maze[loads] = i, 0
+            loads += 1
+        else:
+            progress = False
+            if embedding and _pay(episode, i, visit[i, 0], table, rows, store, checkpoint_emb, num_checkpoints, tau2):
+                r += 1.0
+                progress = True
+            if goal[i]:  # the agent stepped onto its maze's goal
+                r += goal_pay
+                progress = True
+                episode[i, SOLVED] += 1
+                episode[i, SOLVED_STEPS] += step_count[i]
+                m = episode[i, MAZE] + 1
+                if m == num_mazes:
+                    term = True
+                else:
+                    episode[i, MAZE] = m
+                    load_envs[loads], load_maze[loads] = i, m
+                    loads += 1
+                    episode[i, POINTER] = max(episode[i, POINTER], first_checkpoint[m])
+                    # The next maze's start state is visited too (it follows the goal in the video).
+                    if embedding and _pay(
+                        episode, i, visit[i, 1], table, rows, store, checkpoint_emb, num_checkpoints, tau2
+                    ):
+                        r += 1.0
+            episode[i, IDLE] = 0 if progress else episode[i, IDLE] + 1
+            trunc = not term and episode[i, IDLE] >= time_limit
+        reward[i], terminated[i], truncated[i] = r, term, trunc
+        done = term or trunc
+        resetting[i] = done
+        ends += done
+        if embedding:  # a plain loop: numba's row assignment checks for overlap, ~10x slower
+            p = episode[i, POINTER]
+            for k in range(goal_obs.shape[1]):
+                goal_obs[i, k] = checkpoint_emb[p, k]
+        solved = episode[i, SOLVED]
+        mazes_solved[i] = solved if done else 0
+        max_checkpoint[i] = episode[i, LAST_PAID] if done else -1
+        mean_steps[i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
+    return loads, ends
 
 
 @dataclass(frozen=True)
@@ -214,14 +328,32 @@ class MazeSequenceEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
 
-        self.maze = np.zeros(n, dtype=np.int64)
-        self.pointer = np.zeros(n, dtype=np.int64)  # next checkpoint to reach
-        self.last_paid = np.full(n, -1, dtype=np.int64)
-        self.idle = np.zeros(n, dtype=np.int64)  # steps since the last progress
-        self.solved = np.zeros(n, dtype=np.int64)
-        self.solved_steps = np.zeros(n, dtype=np.int64)
+        #: Per env: maze, pointer (next checkpoint to reach), last checkpoint paid, idle steps
+        #: (since the last progress), mazes solved and their steps; the attributes below are views.
+        self.episode = np.zeros((n, 6), dtype=np.int64)
+        self.maze, self.pointer, self.last_paid = (self.episode[:, c] for c in (MAZE, POINTER, LAST_PAID))
+        self.idle, self.solved, self.solved_steps = (self.episode[:, c] for c in (IDLE, SOLVED, SOLVED_STEPS))
         self._autoreset = np.zeros(n, dtype=np.bool_)
         self._all = np.ones(n, dtype=np.bool_)
+        # Each maze's start state as `MazeBatch.load` takes it, and as the cache keys it.
+        self._start = np.column_stack([sequence.start_pos, sequence.start_dir]).astype(np.int64)
+        k = sequence.num_mazes
+        self._start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
+        # Per-step scratch of the kernels.
+        self._visit = np.empty((n, 2), dtype=np.int64)
+        self._miss_keys = np.empty(2 * n, dtype=np.int64)
+        self._miss_frames = np.empty((2 * n, w, w, 3), dtype=np.uint8)
+        self._load_envs = np.empty(n, dtype=np.int64)
+        self._load_maze = np.empty(n, dtype=np.int64)
+        self._goal = np.empty(n, dtype=np.bool_)
+        self._no_reward = np.empty(n)  # minigrid's reward and truncation: the task has its own
+        self._no_truncation = np.empty(n, dtype=np.bool_)
+        self._no_goal = np.empty((n, 1), np.float32)
+        self._tau2 = self.tau * self.tau
+        self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
+        if reward != "embedding":  # the kernels take arrays of the right types either way
+            self.checkpoint_emb = np.zeros((1, 1), np.float32)
+            self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
 
     def _embed_checkpoints(self, encoder: Encoder, embed_batch: int) -> np.ndarray:
         obs = self.seq.checkpoint_obs
@@ -236,41 +368,11 @@ class MazeSequenceEnv(VectorEnv):
 
     # ------------------------------------------------------------ state
 
-    def _load_maze(self, envs: np.ndarray, maze: np.ndarray) -> None:
+    def _load(self, envs: np.ndarray, mazes: np.ndarray) -> None:
         s = self.seq
-        for i, m in zip(envs.tolist(), maze.tolist()):
-            self.batch.load(i, s.start_obs[m], s.start_pos[m], int(s.start_dir[m]), s.door_pos[m, : s.num_doors[m]])
-        self.maze[envs] = maze
+        self.batch.load(envs, mazes, s.start_obs, self._start, s.door_pos, s.num_doors)
 
-    def _start_episode(self, envs: np.ndarray) -> None:
-        self._load_maze(envs, np.zeros(len(envs), dtype=np.int64))
-        self.pointer[envs] = 0
-        self.last_paid[envs] = -1
-        self.idle[envs] = 0
-        self.solved[envs] = 0
-        self.solved_steps[envs] = 0
-        self._autoreset[envs] = False
-
-    def _pay_checkpoints(self, envs: np.ndarray) -> np.ndarray:
-        """For the states envs are in now: bool[len(envs)], True where the next checkpoint is reached."""
-        b = self.batch
-        keys = state_keys(self.maze[envs], b.door_masks()[envs], b.pos[envs], b.direction[envs], b.size)
-        rows = self.cache.rows_of(keys, b.obs[envs])
-        hit = np.empty(len(envs), dtype=np.bool_)
-        # numba: numpy's gathers of two [N, d] arrays per step cost more than the env step.
-        _pay(
-            envs, rows, self.cache.store, self.checkpoint_emb, self.pointer, self.last_paid,
-            self.tau * self.tau, self.seq.num_checkpoints, hit,
-        )  # fmt: skip
-        return hit
-
-    def _observation(self) -> dict[str, np.ndarray]:
-        obs = {"grid": self.batch.obs.copy()}
-        if self.reward_kind == "embedding":
-            obs["goal"] = self.checkpoint_emb[self.pointer]
-        return obs
-
-    def _infos(self, done: np.ndarray) -> dict[str, Any]:
+    def _infos(self, ends: int, ep: tuple[np.ndarray, ...] | None = None) -> dict[str, Any]:
         every = self._all.copy()
         info = {
             "maze": self.maze.copy(),
@@ -280,18 +382,23 @@ class MazeSequenceEnv(VectorEnv):
             "maze_steps": self.batch.step_count.copy(),
             "_maze_steps": every,
         }
-        if done.any():
-            with np.errstate(invalid="ignore", divide="ignore"):
-                mean = np.where(self.solved > 0, self.solved_steps / np.maximum(self.solved, 1), np.nan)
+        if ends:
+            done = self._autoreset.copy()
             info.update(
-                mazes_solved=np.where(done, self.solved, 0),
-                _mazes_solved=done.copy(),
-                max_checkpoint=np.where(done, self.last_paid, -1),
+                mazes_solved=ep[0],
+                _mazes_solved=done,
+                max_checkpoint=ep[1],
                 _max_checkpoint=done.copy(),
-                mean_steps_per_maze=np.where(done, mean, np.nan),
+                mean_steps_per_maze=ep[2],
                 _mean_steps_per_maze=done.copy(),
             )
         return info
+
+    def _observation(self, goal: np.ndarray | None) -> dict[str, np.ndarray]:
+        obs = {"grid": self.batch.obs.copy()}
+        if goal is not None:
+            obs["goal"] = goal
+        return obs
 
     # ------------------------------------------------------------ gymnasium API
 
@@ -301,45 +408,40 @@ class MazeSequenceEnv(VectorEnv):
             mask = options["reset_mask"]
             if not isinstance(mask, np.ndarray) or mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
                 raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
-        self._start_episode(np.flatnonzero(mask))
-        return self._observation(), self._infos(np.zeros(self.num_envs, dtype=np.bool_))
+        envs = np.flatnonzero(mask)
+        self._load(envs, np.zeros(len(envs), dtype=np.int64))
+        self.episode[envs] = 0
+        self.last_paid[envs] = -1
+        self._autoreset[envs] = False
+        goal = self.checkpoint_emb[self.pointer] if self.reward_kind == "embedding" else None
+        return self._observation(goal), self._infos(0)
 
     def step(self, actions):
-        actions = check_actions(actions, self.num_envs)
-        b, seq = self.batch, self.seq
-        resetting = self._autoreset.copy()
-        if resetting.any():
-            self._start_episode(np.flatnonzero(resetting))
-        active = ~resetting
-        b.step(actions, active)
-        reward = np.zeros(self.num_envs, dtype=np.float64)
-        progress = np.zeros(self.num_envs, dtype=np.bool_)
-        envs = np.flatnonzero(active)
-        if self.reward_kind == "embedding":
-            hit = self._pay_checkpoints(envs)
-            reward[envs[hit]] += 1.0
-            progress[envs[hit]] = True
-
-        goal = np.flatnonzero(b.terminated)  # the agent stepped onto its maze's goal
-        terminated = np.zeros(self.num_envs, dtype=np.bool_)
-        if len(goal):
-            reward[goal] += 1.0 if self.reward_kind == "sparse" else self.goal_reward
-            progress[goal] = True
-            self.solved[goal] += 1
-            self.solved_steps[goal] += b.step_count[goal]
-            last = self.maze[goal] == seq.num_mazes - 1
-            terminated[goal[last]] = True
-            nxt = goal[~last]
-            if len(nxt):
-                self._load_maze(nxt, self.maze[nxt] + 1)
-                self.pointer[nxt] = np.maximum(self.pointer[nxt], seq.first_checkpoint[self.maze[nxt]])
-                if self.reward_kind == "embedding":  # the next maze's start state is visited too
-                    hit = self._pay_checkpoints(nxt)
-                    reward[nxt[hit]] += 1.0
-
-        self.idle[active] += 1
-        self.idle[progress] = 0
-        truncated = active & ~terminated & (self.idle >= self.time_limit)
-        done = terminated | truncated
-        self._autoreset = done
-        return self._observation(), reward, terminated, truncated, self._infos(done)
+        actions = as_actions(actions, self.num_envs)
+        b, seq, n, c = self.batch, self.seq, self.num_envs, self.cache
+        embedding = self.reward_kind == "embedding"
+        resetting, goal = self._autoreset, self._goal
+        # The maze dynamics; envs restarting their episode stand still (their action is ignored).
+        # `goal` is minigrid's `terminated`: the agent stepped onto the goal. The kernel sets
+        # ended flags in its `ended` argument: a copy, so that `resetting` stays the mask.
+        b.step(actions, resetting.copy(), self._no_reward, goal, self._no_truncation)
+        if embedding:
+            misses = _visit(
+                self.episode, resetting, goal, seq.num_mazes, self._start_key, seq.start_obs,
+                b.cells, b.obs, b.door_pos, b.num_doors, b.agent, c.keys, self._visit,
+                self._miss_keys, self._miss_frames,
+            )  # fmt: skip
+            if misses:  # one encoder call per step at most, and only for states never seen
+                c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])
+        reward, terminated, truncated = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        goal_obs = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else None
+        ep = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
+        loads, ends = _settle(
+            self.episode, resetting, goal, b.step_count, self._visit, c.keys, c.rows, c.store,
+            self.checkpoint_emb, seq.first_checkpoint, seq.num_mazes, self._tau2, self.time_limit,
+            self._goal_pay, embedding, reward, terminated, truncated, self._load_envs, self._load_maze,
+            goal_obs if embedding else self._no_goal, *ep,
+        )  # fmt: skip
+        if loads:  # maze hand-overs and restarts, after `_visit` read the old mazes' frames
+            self._load(self._load_envs[:loads], self._load_maze[:loads])
+        return self._observation(goal_obs), reward, terminated, truncated, self._infos(ends, ep)

@@ -36,14 +36,18 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from stages.world.maze import (
+    COLOR_GREEN,
+    COLOR_GREY,
     COLOR_RED,
     DIR_TO_VEC,
+    DOOR_CLOSED,
     DOOR_OPEN,
     MAX_DOORS,
     OBJ_AGENT,
     OBJ_DOOR,
     OBJ_EMPTY,
     OBJ_GOAL,
+    OBJ_WALL,
     MazeLayout,
     check_rooms,
     generate_layout,
@@ -54,34 +58,51 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 
 
 # ---------------------------------------------------------------- numba core
+#
+# Two kernels hold the dynamics, each one loop over all mazes: `_step_mazes`
+# moves them, `_load_mazes` puts mazes in their start state. The gymnasium env
+# below and the maze-sequence task (stages/task/sequence.py) both call them from
+# Python. They are not numba helpers called from other kernels on purpose: numba
+# then passes every array with a reference count update (~100 ns per maze and
+# step, 5x the step itself), and its on-disk cache would not notice an edit here
+# in a kernel cached in another file.
+
+#: Columns of `MazeBatch.agent`, int64[N, 3].
+AGENT_X, AGENT_Y, AGENT_DIR = 0, 1, 2
 
 
 @numba.njit(cache=True)
-def _step_mazes(
-    cells, obs, pos, direction, step_count, actions, active, max_steps, dir_vec, rewards, terminated, truncated
-):
-    """Step every maze i with active[i]; write rewards/terminated/truncated[i].
+def _step_mazes(cells, obs, agent, step_count, actions, ended, max_steps, rewards, terminated, truncated):
+    """Step every maze i with ended[i] False (the others are being reset and stand still).
 
     cells uint8[N, W, W, 3]: the grid encoding without the agent (doors' state
     live here); obs uint8[N, W, W, 3]: cells with the agent drawn in, kept up to
     date cell by cell rather than recomputed (two cells change per step at most).
+    On return ended[i] = terminated[i] or truncated[i]. Returns (the index of
+    the first unknown action, checked before any maze moves, or -1; the number
+    of mazes that ended). One call does what five numpy calls would (~0.5 µs
+    each, while the step itself is ~1 µs per 64 mazes).
     """
     for i in range(actions.shape[0]):
-        if not active[i]:
+        if actions[i] < 0 or actions[i] >= NUM_ACTIONS:
+            return i, 0
+    num_ended = 0
+    for i in range(actions.shape[0]):
+        reward, term = 0.0, False
+        if ended[i]:
+            rewards[i], terminated[i], truncated[i], ended[i] = 0.0, False, False, False
             continue
         step_count[i] += 1
-        x, y, d = pos[i, 0], pos[i, 1], direction[i]
+        x, y, d = agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR]
         a = actions[i]
-        reward = 0.0
-        term = False
-        if a == 0:
+        if a == LEFT:
             d = (d + 3) % 4
-        elif a == 1:
+        elif a == RIGHT:
             d = (d + 1) % 4
-        elif a == 2 or a == 5:
-            fx, fy = x + dir_vec[d, 0], y + dir_vec[d, 1]
+        elif a == FORWARD or a == TOGGLE:
+            fx, fy = x + DIR_TO_VEC[d, 0], y + DIR_TO_VEC[d, 1]
             obj = cells[i, fx, fy, 0]
-            if a == 2:
+            if a == FORWARD:
                 if obj == OBJ_EMPTY or obj == OBJ_GOAL or (obj == OBJ_DOOR and cells[i, fx, fy, 2] == DOOR_OPEN):
                     obs[i, x, y, 0] = cells[i, x, y, 0]
                     obs[i, x, y, 1] = cells[i, x, y, 1]
@@ -93,13 +114,53 @@ def _step_mazes(
             elif obj == OBJ_DOOR:  # toggle: open ↔ closed (state 0 ↔ 1)
                 cells[i, fx, fy, 2] ^= 1
                 obs[i, fx, fy, 2] = cells[i, fx, fy, 2]
-        pos[i, 0], pos[i, 1], direction[i] = x, y, d
+        agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, d
         obs[i, x, y, 0] = OBJ_AGENT
         obs[i, x, y, 1] = COLOR_RED
         obs[i, x, y, 2] = d
-        rewards[i] = reward
-        terminated[i] = term
-        truncated[i] = step_count[i] >= max_steps
+        trunc = step_count[i] >= max_steps
+        rewards[i], terminated[i], truncated[i], ended[i] = reward, term, trunc, term or trunc
+        num_ended += term or trunc
+    return -1, num_ended
+
+
+@numba.njit(cache=True)
+def _load_mazes(cells, obs, agent, step_count, door_pos, num_doors, envs, which, start_obs, start, doors, n_doors):
+    """Put maze envs[j] in the start state of maze which[j] of the tables after them.
+
+    start_obs uint8[K, W, W, 3]: each maze's start state, agent drawn in;
+    start int64[K, 3]: the agent's (x, y, direction) there; doors int64[K, MAX_DOORS, 2].
+    """
+    for j in range(envs.shape[0]):
+        i, m = envs[j], which[j]
+        x, y = start[m, 0], start[m, 1]
+        obs[i] = start_obs[m]
+        cells[i] = start_obs[m]
+        cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
+        agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, start[m, 2]
+        step_count[i] = 0
+        num_doors[i] = n_doors[m]
+        door_pos[i] = doors[m]
+
+
+@numba.njit(cache=True)
+def _encode_layout(enc, rooms, doors, door_colors, goal_x, goal_y, sx, sy, sd):
+    """`MazeLayout.encode()` into enc uint8[W, W, 3] (~1 µs; `encode()` takes ~35 µs).
+
+    Every cell a wall, then the rooms' interiors floor, the doors closed, the
+    goal, the agent; tests/test_batched.py holds it equal to `encode()`.
+    """
+    enc[:, :, 0], enc[:, :, 1], enc[:, :, 2] = OBJ_WALL, COLOR_GREY, 0
+    for r in range(rooms.shape[0]):
+        x0, y0, w, h = rooms[r, 0], rooms[r, 1], rooms[r, 2], rooms[r, 3]
+        enc[x0 : x0 + w, y0 : y0 + h, 0] = OBJ_EMPTY
+        enc[x0 : x0 + w, y0 : y0 + h, 1] = 0
+    for k in range(doors.shape[0]):
+        enc[doors[k, 0], doors[k, 1], 0] = OBJ_DOOR
+        enc[doors[k, 0], doors[k, 1], 1] = door_colors[k]
+        enc[doors[k, 0], doors[k, 1], 2] = DOOR_CLOSED
+    enc[goal_x, goal_y, 0], enc[goal_x, goal_y, 1] = OBJ_GOAL, COLOR_GREEN
+    enc[sx, sy, 0], enc[sx, sy, 1], enc[sx, sy, 2] = OBJ_AGENT, COLOR_RED, sd
 
 
 @numba.njit(cache=True)
@@ -114,7 +175,7 @@ def _door_masks(cells, door_pos, num_doors, out):
 
 
 class MazeBatch:
-    """The state of N mazes as arrays, and the numba step over them.
+    """The state of N mazes as arrays; the kernels above move and load them.
 
     Shared by the gymnasium vector env below and the maze-sequence task, which
     differ only in where the next maze comes from.
@@ -125,49 +186,44 @@ class MazeBatch:
         self.num_envs, self.size, self.max_steps = n, size, max_steps
         self.cells = np.zeros((n, w, w, 3), dtype=np.uint8)
         self.obs = np.zeros((n, w, w, 3), dtype=np.uint8)
-        self.pos = np.zeros((n, 2), dtype=np.int64)
-        self.direction = np.zeros(n, dtype=np.int64)
+        #: (x, y, direction) per maze; `pos` and `direction` are views of it.
+        self.agent = np.zeros((n, 3), dtype=np.int64)
+        self.pos = self.agent[:, AGENT_X : AGENT_Y + 1]
+        self.direction = self.agent[:, AGENT_DIR]
         self.step_count = np.zeros(n, dtype=np.int64)
         self.door_pos = np.zeros((n, MAX_DOORS, 2), dtype=np.int64)
         self.num_doors = np.zeros(n, dtype=np.int64)
-        self.rewards = np.zeros(n, dtype=np.float64)
-        self.terminated = np.zeros(n, dtype=np.bool_)
-        self.truncated = np.zeros(n, dtype=np.bool_)
 
-    def load(self, i: int, start_obs: np.ndarray, start_pos, start_dir: int, doors: np.ndarray) -> None:
-        """Put maze i in its start state; `start_obs` is `MazeLayout.encode()` of it."""
-        x, y = int(start_pos[0]), int(start_pos[1])
-        self.obs[i] = start_obs
-        self.cells[i] = start_obs
-        self.cells[i, x, y] = (OBJ_EMPTY, 0, 0)  # the start cell is floor (room 0's interior)
-        self.pos[i] = (x, y)
-        self.direction[i] = start_dir
-        self.step_count[i] = 0
-        self.num_doors[i] = len(doors)
-        self.door_pos[i, : len(doors)] = doors
+    def load(self, envs: np.ndarray, which: np.ndarray, start_obs, start, doors, num_doors) -> None:
+        """Put mazes envs in the start states which of the tables (see `_load_mazes`)."""
+        _load_mazes(
+            self.cells, self.obs, self.agent, self.step_count, self.door_pos, self.num_doors,
+            envs, which, start_obs, start, doors, num_doors,
+        )  # fmt: skip
 
     def load_layout(self, i: int, layout: MazeLayout) -> None:
-        self.load(i, layout.encode(), layout.start_pos, layout.start_dir, layout.doors)
+        """Put maze i in the start state of `layout`."""
+        rooms = np.array([(r.x0, r.y0, r.w, r.h) for r in layout.rooms], dtype=np.int64)
+        (sx, sy), (gx, gy) = layout.start_pos, layout.goal_pos
+        enc = np.empty((1, self.size, self.size, 3), dtype=np.uint8)
+        _encode_layout(enc[0], rooms, layout.doors, layout.door_colors, gx, gy, sx, sy, layout.start_dir)
+        doors = np.zeros((1, MAX_DOORS, 2), dtype=np.int64)
+        doors[0, : len(layout.doors)] = layout.doors
+        start = np.array([[sx, sy, layout.start_dir]], dtype=np.int64)
+        self.load(np.array([i]), np.zeros(1, dtype=np.int64), enc, start, doors, np.array([len(layout.doors)]))
 
-    def step(self, actions: np.ndarray, active: np.ndarray) -> None:
-        """Step the mazes where `active`; results in rewards/terminated/truncated (0/False elsewhere)."""
-        self.rewards[:] = 0.0
-        self.terminated[:] = False
-        self.truncated[:] = False
-        _step_mazes(
-            self.cells,
-            self.obs,
-            self.pos,
-            self.direction,
-            self.step_count,
-            actions,
-            active,
-            self.max_steps,
-            DIR_TO_VEC,
-            self.rewards,
-            self.terminated,
-            self.truncated,
-        )
+    def step(self, actions: np.ndarray, ended: np.ndarray, rewards, terminated, truncated) -> int:
+        """Step the mazes where not `ended` (see `_step_mazes`); returns how many ended.
+
+        ValueError on an unknown action, before any maze moves (minigrid raises too).
+        """
+        bad, num_ended = _step_mazes(
+            self.cells, self.obs, self.agent, self.step_count, actions, ended, self.max_steps,
+            rewards, terminated, truncated,
+        )  # fmt: skip
+        if bad >= 0:
+            raise unknown_action(actions, bad)
+        return num_ended
 
     def door_masks(self) -> np.ndarray:
         """int64[N]: which doors of each maze are open (bit k = door k)."""
@@ -176,24 +232,29 @@ class MazeBatch:
         return out
 
 
-@numba.njit(cache=True)
-def _first_unknown_action(actions, num_actions):
-    for i in range(actions.shape[0]):
-        if actions[i] < 0 or actions[i] >= num_actions:
-            return i
-    return -1
+def as_actions(actions, num_envs: int) -> np.ndarray:
+    """int64[N] actions (no copy when they already are), or ValueError on a wrong shape or dtype.
 
-
-def check_actions(actions, num_envs: int) -> np.ndarray:
-    """int64[N] actions, or ValueError naming what is wrong (minigrid raises on unknown actions too)."""
-    a = actions if isinstance(actions, np.ndarray) and actions.dtype == np.int64 else np.asarray(actions)
+    Their range is checked inside the step kernel (`_step_mazes`).
+    """
+    if type(actions) is np.ndarray and actions.dtype == np.int64 and actions.shape == (num_envs,):
+        return actions
+    a = np.asarray(actions)
     if a.shape != (num_envs,) or a.dtype.kind not in "iu":
         raise ValueError(f"actions must be {num_envs} integers, got {a.dtype} array of shape {a.shape}")
-    a = a.astype(np.int64, copy=False)
-    bad = _first_unknown_action(a, NUM_ACTIONS)  # numba: a numpy min/max pair costs more than the step
-    if bad >= 0:
-        raise ValueError(f"Unknown action: {a[bad]} (minigrid actions are 0..{NUM_ACTIONS - 1})")
-    return a
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def unknown_action(actions: np.ndarray, i: int) -> ValueError:
+    """The error minigrid's step gives too (it raises on unknown actions)."""
+    return ValueError(f"Unknown action: {actions[i]} (minigrid actions are 0..{NUM_ACTIONS - 1})")
+
+
+def check_action_range(actions: np.ndarray) -> None:
+    """ValueError on the first action outside 0..NUM_ACTIONS-1 (the step kernels check it themselves)."""
+    bad = np.flatnonzero((actions < 0) | (actions >= NUM_ACTIONS))
+    if len(bad):
+        raise unknown_action(actions, int(bad[0]))
 
 
 # ---------------------------------------------------------------- gymnasium VectorEnv
@@ -208,6 +269,11 @@ class BatchedRoomsMazeEnv(VectorEnv):
     generator then draws its next mazes on autoreset, as minigrid's does.
     Autoreset modes as `SyncVectorEnv` (default NEXT_STEP: the step after an
     episode ends resets that env, ignores its action, and returns reward 0).
+
+    Returned arrays are fresh each call, as `SyncVectorEnv`'s: rewards,
+    terminations and truncations always; observations unless `copy=False`,
+    which (as `SyncVectorEnv(copy=False)`) returns the env's own buffer, which
+    the next step or reset overwrites.
     """
 
     def __init__(
@@ -218,13 +284,14 @@ class BatchedRoomsMazeEnv(VectorEnv):
         max_rooms: int = 2,
         max_steps: int | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        copy: bool = True,
     ):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         check_rooms(size, min_rooms, max_rooms)
         self.size, self.min_rooms, self.max_rooms = size, min_rooms, max_rooms
         self.max_steps = max_steps if max_steps is not None else 4 * size * size
-        self.num_envs = num_envs
+        self.num_envs, self.copy = num_envs, copy
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {"autoreset_mode": self.autoreset_mode}
         self.single_observation_space = spaces.Box(0, 255, (size, size, 3), dtype=np.uint8)
@@ -235,7 +302,9 @@ class BatchedRoomsMazeEnv(VectorEnv):
         #: Per-env generator, as each minigrid env's `np_random`.
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
         self.layouts: list[MazeLayout | None] = [None] * num_envs
-        self._autoreset = np.zeros(num_envs, dtype=np.bool_)
+        #: Envs whose episode ended on the last step (NEXT_STEP resets them on this one).
+        self._ended = np.zeros(num_envs, dtype=np.bool_)
+        self._num_ended = 0
         self._all = np.ones(num_envs, dtype=np.bool_)
 
     def _reset_env(self, i: int, seed: int | None = None) -> None:
@@ -247,6 +316,9 @@ class BatchedRoomsMazeEnv(VectorEnv):
         layout = generate_layout(self.rngs[i], self.size, self.min_rooms, self.max_rooms)
         self.layouts[i] = layout
         self.batch.load_layout(i, layout)
+
+    def _obs(self) -> np.ndarray:
+        return self.batch.obs.copy() if self.copy else self.batch.obs
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if seed is None:
@@ -269,28 +341,31 @@ class BatchedRoomsMazeEnv(VectorEnv):
                 raise ValueError("options['reset_mask'] must contain at least one True value")
         for i in np.flatnonzero(mask):
             self._reset_env(int(i), seeds[i])
-        self._autoreset[mask] = False
-        return self.batch.obs.copy(), {}
+        self._ended[mask] = False
+        self._num_ended = int(self._ended.sum())
+        return self._obs(), {}
 
     def step(self, actions):
-        actions = check_actions(actions, self.num_envs)
-        b, infos = self.batch, {}
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
-            resetting = self._autoreset
-            if resetting.any():
-                for i in np.flatnonzero(resetting):
-                    self._reset_env(int(i))
-            b.step(actions, ~resetting)
-        elif self.autoreset_mode == AutoresetMode.DISABLED:
-            if self._autoreset.any():
+        actions = as_actions(actions, self.num_envs)
+        b, n, infos = self.batch, self.num_envs, {}
+        if self._num_ended:
+            if self.autoreset_mode == AutoresetMode.DISABLED:
                 raise RuntimeError(
-                    f"autoreset_mode=DISABLED: envs {np.flatnonzero(self._autoreset).tolist()} ended; reset them first"
+                    f"autoreset_mode=DISABLED: envs {np.flatnonzero(self._ended).tolist()} ended; reset them first"
                 )
-            b.step(actions, self._all)
-        else:  # SAME_STEP: reset at once, the last observation goes in info["final_obs"]
-            b.step(actions, self._all)
-            for i in np.flatnonzero(b.terminated | b.truncated):
+            if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+                check_action_range(actions)  # a bad action changes nothing, reset included
+                for i in np.flatnonzero(self._ended):
+                    self._reset_env(int(i))
+        # Fresh arrays each step, as SyncVectorEnv returns (np.empty: ~0.3 µs, a copy ~0.5 µs).
+        rewards, terminated, truncated = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        # The envs just reset (_ended) stand still; _ended then marks those that end now.
+        self._num_ended = b.step(actions, self._ended, rewards, terminated, truncated)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and self._num_ended:
+            # Reset at once; the episode's last observation goes in info["final_obs"].
+            for i in np.flatnonzero(self._ended):
                 infos = self._add_info(infos, {"final_obs": b.obs[i].copy(), "final_info": {}}, int(i))
                 self._reset_env(int(i))
-        self._autoreset = b.terminated | b.truncated
-        return b.obs.copy(), b.rewards.copy(), b.terminated.copy(), b.truncated.copy(), infos
+            self._ended[:] = False
+            self._num_ended = 0
+        return self._obs(), rewards, terminated, truncated, infos
