@@ -7,6 +7,8 @@ is noisy). Long runs belong here, not in the test suite.
     pairs   seconds to sample, label (oracle) and write 700k pairs of a 16×16 ×10 000 video
     env     steps/s: minigrid (sync, 64 envs) vs the batched env (64, 1024 envs), and the
             maze-sequence task with the embedding reward (64 envs), on 16×16 mazes
+    encoder training pairs/s of the TDC, 8×8 and 16×16: plain fp32 eager loop vs the stage's
+            runtime (bf16 autocast, channels-last, ...), same network, same run
 """
 
 from __future__ import annotations
@@ -127,7 +129,7 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
 
     runs["sequence task, embedding reward, 64 envs"] = (make_task, 64, 3000)
     rates: dict[str, list[float]] = {k: [] for k in runs}
-    encoded = []
+    encoded, warm, encoded_warm = [], [], []
     for r in range(repeats):
         for label, (make, n, steps) in runs.items():
             env = make()
@@ -136,19 +138,39 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
             rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r))
             if label.startswith("sequence"):
                 encoded.append(env.cache.frames_encoded)
+                # Training runs millions of steps on one env, whose cache then holds the states
+                # random play visits: time again on it (the encoder cost above does not recur).
+                warm.append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r))
+                encoded_warm.append(env.cache.frames_encoded - encoded[-1])
     ref = statistics.median(rates["reference sync, 64 envs"])
     print(f"env benchmark, 16x16 mazes (reset seed {seed}: the same first 64 mazes), random actions, {repeats} repeats")
     for label, xs in rates.items():
         med = statistics.median(xs)
         each = ", ".join(f"{x:,.0f}" for x in xs)
         print(f"  {label:42s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
+    med = statistics.median(warm)
+    each = ", ".join(f"{x:,.0f}" for x in warm)
+    label = "sequence task, same env again (warm cache)"
+    print(f"  {label:42s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
     print(
         f"  sequence task: {dataset_name}, checkpoint_every={params.checkpoint_every}, {sequence.num_checkpoints} "
-        f"checkpoints; random-weight conv encoder (256-d); states encoded per run: {encoded}"
+        f"checkpoints; random-weight conv encoder (256-d); states encoded per run: {encoded}, "
+        f"then on the warm run: {encoded_warm}"
     )
 
 
-BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env}
+def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int) -> None:
+    import os
+
+    # Before torch loads OpenMP: idle threads sleep, so a busy shared machine does not
+    # make them spin against each other (the tdc/vae stages' dvc.yaml commands do the same).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    from stages.encoders.bench import bench_encoder as run
+
+    run(repeats, steps, accuracy_steps, threads)
+
+
+BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env, "encoder": bench_encoder}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -157,6 +179,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--mazes", type=int, default=1000, help="demos: mazes per run")
     parser.add_argument("--workers", type=int, default=2, help="demos: processes")
+    parser.add_argument("--steps", type=int, default=20, help="encoder: training steps (batch 128) per repeat")
+    parser.add_argument("--accuracy-steps", type=int, default=0, help="encoder: then train both N steps, compare")
+    parser.add_argument("--threads", type=int, default=0, help="encoder: torch threads (0: one per core)")
     args = parser.parse_args(argv)
     if args.name == "demos":
         bench_demos(args.repeats, args.mazes, args.workers)
@@ -164,6 +189,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_pairs(args.repeats)
     elif args.name == "env":
         bench_env(args.repeats)
+    elif args.name == "encoder":
+        bench_encoder(args.repeats, args.steps, args.accuracy_steps, args.threads)
 
 
 if __name__ == "__main__":

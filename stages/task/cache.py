@@ -22,7 +22,7 @@ Encoder = Callable[[np.ndarray], np.ndarray]
 EMPTY = -1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def slot(keys, key):
     """Where `key` is, or the empty slot where it would go (linear probing)."""
     mask = keys.shape[0] - 1

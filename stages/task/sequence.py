@@ -67,7 +67,7 @@ NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
 MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _state_key(maze, cells, door_pos, num_doors, agent, size, i):
     """`cache.state_keys` of env i's state now (doors read from its cells)."""
     mask = 0
@@ -109,7 +109,7 @@ def _visit(
     return misses
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _pay(episode, i, key, table, rows, store, checkpoint_emb, num_checkpoints, tau2):
     """Whether env i's state `key` is within tau of its next checkpoint; then move its pointer past it."""
     p = episode[i, POINTER]
