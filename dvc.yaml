@@ -41,7 +41,9 @@ stages:
   tdc:
     foreach: ${datasets}
     do:
-      cmd: python -m stages.tdc ${key}
+      # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine spinning
+      # threads starve each other (measured: 287 vs 1642 pairs/s with another job running).
+      cmd: OMP_WAIT_POLICY=PASSIVE python -m stages.tdc ${key}
       deps:
         - stages/tdc.py
         - stages/encoders
@@ -62,7 +64,9 @@ stages:
   vae:
     foreach: ${datasets}
     do:
-      cmd: python -m stages.vae ${key}
+      # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine spinning
+      # threads starve each other (measured: 287 vs 1642 pairs/s with another job running).
+      cmd: OMP_WAIT_POLICY=PASSIVE python -m stages.vae ${key}
       deps:
         - stages/vae.py
         - stages/encoders

@@ -39,10 +39,12 @@ task:
 # Defaults are the paper's (§4.2) except the budget: epochs × epoch_size is cut so
 # that all 8 encoders of the four datasets train in about 30 min on a 2-core CPU.
 # The paper's budget (15 full epochs of the 500k training pairs):
-#   dvc exp run -S tdc.epochs=15 -S tdc.epoch_size=0 -S vae.epochs=15 -S vae.epoch_size=0
+#   dvc exp run -S tdc.epochs=15 -S tdc.epoch_size=0 -S tdc.val_size=0 \
+#               -S vae.epochs=15 -S vae.epoch_size=0 -S vae.val_size=0
 tdc:
-  epochs: 3             # the paper: 15
-  epoch_size: 100000    # pairs per epoch; 0 = all train pairs (the paper: 500k)
+  epochs: 5             # the paper: 15
+  epoch_size: 50000     # pairs per epoch; 0 = all train pairs (the paper: 500k)
+  val_size: 20000       # val pairs scored per epoch; 0 = all (the paper: 100k). Test: always all.
   batch_size: 128       # the paper's
   lr: 1.0e-4            # Adam, the paper's
   patience: 10          # early stopping on val accuracy, the paper's
@@ -55,8 +57,9 @@ tdc:
   eval_batch_size: 2048
   seed: 0
 vae:
-  epochs: 3
-  epoch_size: 50000     # frames per epoch; 0 = all train frames
+  epochs: 4
+  epoch_size: 25000     # frames per epoch; 0 = all train frames
+  val_size: 20000       # frames of the first 20k val pairs; 0 = all
   batch_size: 128
   lr: 1.0e-4
   patience: 10          # early stopping on the validation negative ELBO

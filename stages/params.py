@@ -159,6 +159,9 @@ class EncoderParams:
         "auto", choices=("auto", "fp32", "bf16"), help="auto: bf16 autocast where the hardware has bf16 units"
     )
     threads: int = spec(0, lo=0, hi=512, help="torch CPU threads; 0 = one per core")
+    val_size: int = spec(
+        0, lo=0, hi=100_000_000, help="val pairs scored after each epoch (their first rows); 0 = all (the paper)"
+    )
     eval_batch_size: int = spec(2048, lo=1, hi=1_000_000, help="samples per evaluation call (memory, not results)")
     seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the weights and the batch order")
 

@@ -8,7 +8,7 @@ import torch
 
 from stages.demos import run_demos
 from stages.encoders import EncoderFileError, embed, load_encoder, save_encoder
-from stages.encoders.networks import VOCAB, CellEmbedding, NetConfig, build_network, vae_loss
+from stages.encoders.networks import VOCAB, CellEmbedding, Conv3x3, NetConfig, build_network, vae_loss
 from stages.encoders.train import resolve_runtime
 from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams, VaeParams
@@ -81,6 +81,21 @@ def test_fast_embedding_equals_lookup():
     fast(obs).square().sum().backward()
     for a, b in zip(slow.parameters(), fast.parameters()):
         assert torch.allclose(a.grad, b.grad, atol=1e-5)
+
+
+@pytest.mark.parametrize("h, stride", [(2, 1), (4, 1), (4, 2), (8, 1)])
+def test_dense_conv_equals_conv(h, stride):
+    torch.manual_seed(0)
+    plain, dense = Conv3x3(6, 5, stride), Conv3x3(6, 5, stride, dense=True)
+    dense.load_state_dict(plain.state_dict())
+    x = torch.randn(3, 6, h, h).to(memory_format=torch.channels_last)
+    x1, x2 = x.clone().requires_grad_(), x.clone().requires_grad_()
+    y1, y2 = plain(x1), dense(x2)
+    assert y1.shape == y2.shape and torch.allclose(y1, y2, atol=1e-5)
+    (y1 * y1.detach()).sum().backward()
+    (y2 * y1.detach()).sum().backward()
+    assert torch.allclose(x1.grad, x2.grad, atol=1e-5)
+    assert torch.allclose(plain.weight.grad, dense.weight.grad, atol=1e-4)
 
 
 def test_few_steps_lower_the_loss():

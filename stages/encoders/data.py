@@ -8,6 +8,7 @@ splits hold the same mazes as the TDC's.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from dataclasses import dataclass
@@ -23,6 +24,13 @@ from stages.records import Frames, read_frames
 class EncoderData:
     frames: Frames  # obs uint8[F, W, W, 3]
     pairs: dict[str, PairSplit]  # "train" / "val" / "test"
+
+    def limit_val(self, size: int) -> EncoderData:
+        """Keep the first `size` val pairs (0: all). Pairs are drawn i.i.d., so these are a fair sample."""
+        if size and size < len(self.pairs["val"]):
+            p = self.pairs["val"]
+            self.pairs["val"] = PairSplit(*(getattr(p, f.name)[:size] for f in dataclasses.fields(p)))
+        return self
 
     def split_frames(self, split: str) -> np.ndarray:
         """Sorted indices of the frames the pairs of `split` touch (the VAE's samples)."""

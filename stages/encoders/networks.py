@@ -95,11 +95,60 @@ class CellEmbedding(nn.Module):
         return out.permute(0, 3, 1, 2)  # NHWC memory viewed as NCHW = channels-last
 
 
-def conv_block(cin: int, cout: int, down: str | None) -> nn.Sequential:
+#: Grids of at most this many cells are convolved as one dense matmul (see Conv3x3).
+DENSE_MAX_CELLS = 16
+
+
+class Conv3x3(nn.Conv2d):
+    """3×3 convolution, padding 1, no bias (batch norm follows), stride 1 or 2.
+
+    With `dense=True`, an input grid of ≤ `DENSE_MAX_CELLS` cells (the residual
+    blocks' 2×2 and 4×4) is convolved as one matmul of the flattened
+    channels-last input with the unrolled ("Toeplitz") weight matrix: oneDNN's
+    direct convolution is slow on such tiny grids (measured on this 2-core CPU:
+    ~8 GMAC/s for a 64-channel 2×2 backward), while a [N, H·W·C] × [H·W·C, H'·W'·C'] matmul runs on the
+    bf16 units. Same weights, same function; only the kernel differs.
+    """
+
+    def __init__(self, cin: int, cout: int, stride: int = 1, dense: bool = False):
+        super().__init__(cin, cout, 3, stride=stride, padding=1, bias=False)
+        self.dense = dense
+        self._unroll: dict[tuple, torch.Tensor] = {}
+
+    def unroll_selector(self, h: int, w: int, device) -> torch.Tensor:
+        """float[H·W·H'·W', 9]: one-hot of the tap joining input cell i to output cell o (zeros: none)."""
+        key = (h, w, str(device))
+        if key not in self._unroll:
+            s = self.stride[0]
+            ho, wo = (h - 1) // s + 1, (w - 1) // s + 1
+            iy, ix = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+            oy, ox = torch.meshgrid(torch.arange(ho), torch.arange(wo), indexing="ij")
+            ky = iy.reshape(-1, 1) - (oy.reshape(1, -1) * s - 1)
+            kx = ix.reshape(-1, 1) - (ox.reshape(1, -1) * s - 1)
+            valid = (ky >= 0) & (ky < 3) & (kx >= 0) & (kx < 3)
+            tap = torch.where(valid, ky * 3 + kx, 9).reshape(-1)
+            self._unroll[key] = F.one_hot(tap, 10)[:, :9].float().to(device)
+        return self._unroll[key]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, c, h, w = x.shape
+        if not self.dense or h * w > DENSE_MAX_CELLS:
+            return super().forward(x)
+        s = self.stride[0]
+        ho, wo, cout = (h - 1) // s + 1, (w - 1) // s + 1, self.out_channels
+        taps = self.weight.permute(2, 3, 1, 0).reshape(9, c * cout)  # [ky·kx, C·C']
+        # The unrolled matrix as a matmul too (not a gather): its backward is then a matmul,
+        # not a slow scatter-add into the 9 taps.
+        matrix = (self.unroll_selector(h, w, x.device) @ taps).view(h * w, ho * wo, c, cout)
+        matrix = matrix.permute(0, 2, 1, 3).reshape(h * w * c, ho * wo * cout)
+        y = x.permute(0, 2, 3, 1).reshape(n, h * w * c) @ matrix  # a view when x is channels-last
+        return y.view(n, ho, wo, cout).permute(0, 3, 1, 2)
+
+
+def conv_block(cin: int, cout: int, down: str | None, dense: bool = False) -> nn.Sequential:
     """conv3×3 – BN – ReLU, optionally halving the grid (max-pool or stride 2)."""
-    stride = 2 if down == "stride" else 1
     layers: list[nn.Module] = [
-        nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),  # BN makes a bias redundant
+        Conv3x3(cin, cout, stride=2 if down == "stride" else 1, dense=dense),
         nn.BatchNorm2d(cout),
         nn.ReLU(inplace=True),
     ]
@@ -111,11 +160,11 @@ def conv_block(cin: int, cout: int, down: str | None) -> nn.Sequential:
 class ResidualBlock(nn.Module):
     """x + BN(conv(ReLU(BN(conv(x))))), then ReLU: the ResNet basic block."""
 
-    def __init__(self, c: int):
+    def __init__(self, c: int, dense: bool = False):
         super().__init__()
-        self.conv1 = nn.Conv2d(c, c, 3, padding=1, bias=False)
+        self.conv1 = Conv3x3(c, c, dense=dense)
         self.bn1 = nn.BatchNorm2d(c)
-        self.conv2 = nn.Conv2d(c, c, 3, padding=1, bias=False)
+        self.conv2 = Conv3x3(c, c, dense=dense)
         self.bn2 = nn.BatchNorm2d(c)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -131,10 +180,10 @@ class Trunk(nn.Module):
         c = cfg.channels
         self.embed = CellEmbedding(fast)
         self.convs = nn.Sequential(
-            conv_block(self.embed.out_channels, c // 2, None),
-            conv_block(c // 2, c, cfg.downsample),
-            conv_block(c, c, cfg.downsample),
-            *(ResidualBlock(c) for _ in range(cfg.residual_blocks)),
+            conv_block(self.embed.out_channels, c // 2, None, fast),
+            conv_block(c // 2, c, cfg.downsample, fast),
+            conv_block(c, c, cfg.downsample, fast),
+            *(ResidualBlock(c, fast) for _ in range(cfg.residual_blocks)),
         )
         self.fc = nn.Linear(c * (cfg.grid_size // 4) ** 2, out)
 
@@ -176,11 +225,11 @@ class VAE(nn.Module):
         self.encoder = Trunk(cfg, 2 * cfg.embedding_dim, fast)
         self.fc = nn.Linear(cfg.embedding_dim, c * self.side**2)
         self.decoder = nn.Sequential(
-            *(ResidualBlock(c) for _ in range(cfg.residual_blocks)),
+            *(ResidualBlock(c, fast) for _ in range(cfg.residual_blocks)),
             nn.Upsample(scale_factor=2),
-            conv_block(c, c, None),
+            conv_block(c, c, None, fast),
             nn.Upsample(scale_factor=2),
-            conv_block(c, c // 2, None),
+            conv_block(c, c // 2, None, fast),
             nn.Conv2d(c // 2, sum(VOCAB), 1),
         )
 

@@ -213,7 +213,7 @@ def fit(
         order = torch.from_numpy(epoch_order(params.seed, epoch, task.train_size, params.epoch_size))
         order = order.to(runtime.device)
         generator = torch.Generator(runtime.device).manual_seed(params.seed * 100_003 + epoch)
-        train = _train_epoch(model, task, optimizer, runtime, order, params.batch_size, generator, epoch, progress)
+        train = train_epoch(model, task, optimizer, runtime, order, params.batch_size, generator, epoch, progress)
         model.eval()
         with torch.inference_mode(), runtime.autocast():
             val = task.evaluate(model, "val")
@@ -250,7 +250,7 @@ def fit(
     return state
 
 
-def _train_epoch(model, task: Task, optimizer, runtime: Runtime, order, batch_size, generator, epoch, progress):
+def train_epoch(model, task: Task, optimizer, runtime: Runtime, order, batch_size, generator, epoch, progress):
     model.train()
     loss_sum = torch.zeros((), device=runtime.device)
     correct = torch.zeros((), device=runtime.device)
