@@ -120,6 +120,8 @@ def _pay(episode, i, key, table, rows, store, checkpoint_emb, num_checkpoints, t
     for k in range(store.shape[1]):
         diff = store[row, k] - checkpoint_emb[p, k]
         d2 += diff * diff
+        if d2 >= tau2:  # far already: with the paper's tiny tau most tests stop at the first entries
+            return False
     if d2 < tau2:
         episode[i, LAST_PAID] = p
         episode[i, POINTER] = p + 1
