@@ -46,7 +46,11 @@ stages:
       cmd: OMP_WAIT_POLICY=PASSIVE python -m stages.tdc ${key}
       deps:
         - stages/tdc.py
-        - stages/encoders
+        - stages/encoders/networks.py
+        - stages/encoders/train.py
+        - stages/encoders/data.py
+        - stages/encoders/files.py
+        - stages/encoders/report.py
         - stages/pairs.py
         - stages/records.py
         - data/demos/${key}/frames.parquet
@@ -69,7 +73,11 @@ stages:
       cmd: OMP_WAIT_POLICY=PASSIVE python -m stages.vae ${key}
       deps:
         - stages/vae.py
-        - stages/encoders
+        - stages/encoders/networks.py
+        - stages/encoders/train.py
+        - stages/encoders/data.py
+        - stages/encoders/files.py
+        - stages/encoders/report.py
         - stages/pairs.py
         - stages/records.py
         - stages/world/render.py

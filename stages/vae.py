@@ -30,14 +30,18 @@ from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetC
 from stages.encoders.report import write_curves
 from stages.encoders.train import Runtime, fit, resolve_runtime
 from stages.params import DatasetParams, VaeParams, load_params
+from stages.world.maze import OBJ_AGENT
 
 EVAL_SEED = 12345  # the posterior samples of evaluation: fixed, so scores are reproducible
 
 
-def cell_hits(logits: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per frame: fraction of cells with all 3 channels right; per channel: right cells (summed)."""
+def cell_hits(logits: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per frame: fraction of cells with all 3 channels right; per channel: right cells (summed);
+    and how many frames decode the agent (object, colour, direction) on its true cell (summed)."""
     right = torch.stack([lg.argmax(1) == obs[..., i].long() for i, lg in enumerate(logits)], -1)  # [N, W, W, 3]
-    return right.all(-1).float().mean((1, 2)), right.float().mean((1, 2)).sum(0)
+    agent = obs[..., 0] == OBJ_AGENT  # one cell per frame
+    agent_right = (right.all(-1) & agent).flatten(1).any(1).sum()
+    return right.all(-1).float().mean((1, 2)), right.float().mean((1, 2)).sum(0), agent_right
 
 
 class FrameTask:
@@ -63,16 +67,17 @@ class FrameTask:
         """Negative ELBO (one posterior sample, fixed seed), its parts, and accuracy of the mean's decoding."""
         frames = self.splits[split]
         generator = torch.Generator(self.device).manual_seed(EVAL_SEED)
-        total = {"loss": 0.0, "recon": 0.0, "kl": 0.0, "acc": 0.0}
+        total = {"loss": 0.0, "recon": 0.0, "kl": 0.0, "acc": 0.0, "agent": 0.0}
         channel = torch.zeros(3)
         for s in range(0, len(frames), self.eval_batch_size):
             x = self.obs[frames[s : s + self.eval_batch_size]]
             logits, mean, log_var = model(x, generator)
             loss, recon, kl = vae_loss(logits, x, mean, log_var)
-            cells, per_channel = cell_hits(model.decode(mean), x)
+            cells, per_channel, agent = cell_hits(model.decode(mean), x)
             for k, v in (("loss", loss), ("recon", recon), ("kl", kl)):
                 total[k] += v.item() * len(x)
             total["acc"] += cells.sum().item()
+            total["agent"] += agent.item()
             channel += per_channel.float().cpu()
         n = len(frames)
         out = {k: v / n for k, v in total.items()}
@@ -145,6 +150,8 @@ def run_vae(
             "kl": round(test["kl"], 4),
             "cell_accuracy": round(test["acc"], 4),  # cells with all three channels right
             "channel_accuracy": {k: round(v, 4) for k, v in test["channel_acc"].items()},
+            # Walls and floor are most cells; does the decoding show the agent where it is?
+            "agent_accuracy": round(test["agent"], 4),
         },
         "best_val_neg_elbo": round(-state.best_score, 4),
         "best_epoch": state.best_epoch,

@@ -197,6 +197,7 @@ def test_vae_stage(videos, tmp_path):
     m = run_vae(ds, VAE, frames, pairs, out, tmp_path / "rep")
     assert {p.name for p in (tmp_path / "rep").iterdir()} == {"metrics.json", "curves.tsv", "reconstructions.png"}
     assert m["test"]["reconstruction_loss"] > 0 and 0 <= m["test"]["cell_accuracy"] <= 1
+    assert 0 <= m["test"]["agent_accuracy"] <= 1
     curves = (tmp_path / "rep" / "curves.tsv").read_text().splitlines()
     assert curves[0].split("\t") == ["epoch", "train_loss", "train_acc", "val_loss", "val_acc"]
     z = embed(out, read_frames(frames).obs)
@@ -285,3 +286,30 @@ def test_runtime_plain_and_auto():
     plain = resolve_runtime(TDC, plain=True)
     assert not plain.bf16 and not plain.fast_embedding and plain.device.type in ("cpu", "cuda")
     assert resolve_runtime(dataclasses.replace(TDC, precision="fp32")).bf16 is False
+
+
+def test_val_size_keeps_the_first_val_pairs(videos):
+    from stages.encoders.data import load_encoder_data
+
+    ds, frames, pairs, _ = videos[8]
+    full = load_encoder_data(frames, pairs, 8)
+    some = load_encoder_data(frames, pairs, 8).limit_val(50)
+    assert len(some.pairs["val"]) == 50 and np.array_equal(some.pairs["val"].b, full.pairs["val"].b[:50])
+    assert len(some.pairs["train"]) == len(full.pairs["train"]) and some.digest() != full.digest()
+
+
+@pytest.mark.parametrize(
+    "raw, message",
+    [
+        ({"channels": 7}, r"tdc\.channels = 7: must be even"),
+        ({"downsample": "avg"}, r"tdc\.downsample = 'avg': must be one of \['maxpool', 'stride'\]"),
+        ({"device": "tpu"}, r"tdc\.device = 'tpu': must be one of"),
+        ({"lr": 0}, r"tdc\.lr = 0\.0: must be in"),
+        ({"embeding_dim": 8}, r"tdc: unknown key\(s\) \['embeding_dim'\]"),
+    ],
+)
+def test_bad_encoder_params(raw, message):
+    from stages.params import ParamsError, build
+
+    with pytest.raises(ParamsError, match=message):
+        build(TdcParams, raw, "tdc")
