@@ -13,7 +13,6 @@ Writes `data/demos/<dataset>/{mazes.parquet, frames.parquet, demos.mcap}`
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing
 import os
 from dataclasses import dataclass
@@ -26,7 +25,7 @@ from tqdm import tqdm
 import stages  # noqa: F401  (registers the environments)
 from stages.atomic import atomic_dir, write_json
 from stages.expert import MazeSolver
-from stages.params import DatasetParams, DemosParams, load_params
+from stages.params import DatasetParams, DemosParams, load_params, stage_parser
 from stages.records import Frames, write_frames, write_mazes, write_mcap
 from stages.world import env_id
 from stages.world.render import png, render_frames
@@ -187,9 +186,7 @@ def run_demos(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
-    parser.add_argument("--params", default="params.yaml")
+    parser = stage_parser(__doc__)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (output is the same)")
     args = parser.parse_args(argv)
     params = load_params(args.params)

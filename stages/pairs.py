@@ -20,7 +20,6 @@ frame-pair classifier.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,7 +29,7 @@ import pyarrow.parquet as pq
 
 from stages.atomic import atomic_dir, write_json
 from stages.expert.oracle import PairOracle
-from stages.params import DatasetParams, PairsParams, ParamsError, load_params
+from stages.params import DatasetParams, PairsParams, ParamsError, load_params, stage_parser
 from stages.records import PAIR_COLUMNS, PARQUET_OPTS, Frames, arrow_schema, read_frames
 
 SPLITS = ("train", "val", "test")
@@ -218,9 +217,7 @@ def run_pairs(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
-    parser.add_argument("--params", default="params.yaml")
+    parser = stage_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
     dataset = params.dataset(args.dataset)

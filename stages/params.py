@@ -8,6 +8,7 @@ ranges live beside the field (`spec(...)`), cross-field rules in `check()`.
 
 from __future__ import annotations
 
+import argparse
 import copy
 import dataclasses
 import types
@@ -293,3 +294,11 @@ def load_params(path: str | Path = "params.yaml") -> Params:
         except yaml.YAMLError as e:
             raise ParamsError(f"{path}: not valid YAML: {e}") from e
     return parse_params(raw)
+
+
+def stage_parser(doc: str | None) -> argparse.ArgumentParser:
+    """The command line every per-dataset stage takes: `python -m stages.<stage> <dataset> [--params F]`."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
+    parser.add_argument("--params", default="params.yaml")
+    return parser

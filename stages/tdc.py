@@ -15,7 +15,6 @@ An interrupted run resumes from `data/encoders/<dataset>/.tdc.ckpt`.
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Callable
 from dataclasses import asdict
@@ -32,7 +31,7 @@ from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_ne
 from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, write_curves
 from stages.encoders.train import Runtime, fit, resolve_runtime
 from stages.pairs import PairSplit
-from stages.params import DatasetParams, TdcParams, load_params
+from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 
 
 class PairTask:
@@ -168,9 +167,7 @@ def run_tdc(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
-    parser.add_argument("--params", default="params.yaml")
+    parser = stage_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
     name = args.dataset

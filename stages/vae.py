@@ -15,7 +15,6 @@ An interrupted run resumes from `data/encoders/<dataset>/.vae.ckpt`.
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -29,7 +28,7 @@ from stages.encoders.files import save_encoder
 from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
 from stages.encoders.report import write_curves
 from stages.encoders.train import Runtime, fit, resolve_runtime
-from stages.params import DatasetParams, VaeParams, load_params
+from stages.params import DatasetParams, VaeParams, load_params, stage_parser
 from stages.world.maze import OBJ_AGENT
 
 EVAL_SEED = 12345  # the posterior samples of evaluation: fixed, so scores are reproducible
@@ -178,9 +177,7 @@ def run_vae(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
-    parser.add_argument("--params", default="params.yaml")
+    parser = stage_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
     name = args.dataset
