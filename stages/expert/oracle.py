@@ -38,7 +38,7 @@ from stages.expert.bfs import (
     goal_states,
 )
 from stages.records import Frames
-from stages.world.maze import DOOR_OPEN, OBJ_AGENT, OBJ_DOOR, OBJ_GOAL, OBJ_WALL
+from stages.world.maze import OBJ_AGENT, OBJ_DOOR, OBJ_GOAL, OBJ_WALL, read_pose
 
 
 def maze_tables(first_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -72,18 +72,9 @@ def maze_tables(first_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def frame_states(obs: np.ndarray, door: np.ndarray) -> np.ndarray:
     """int64[F]: BFS state index (bfs.encode_state) of each frame of one maze."""
-    f, w = obs.shape[:2]
-    flat = (obs[..., 0] == OBJ_AGENT).reshape(f, -1).argmax(axis=1)
-    x, y = flat // w, flat % w
-    direction = obs[np.arange(f), x, y, 2].astype(np.int64)
-    dx, dy = np.nonzero(door >= 0)
-    ids = door[dx, dy].astype(np.int64)
-    cells = obs[:, dx, dy]  # [F, D, 3]
-    is_open = ((cells[..., 0] == OBJ_DOOR) & (cells[..., 2] == DOOR_OPEN)) | (
-        (x[:, None] == dx[None]) & (y[:, None] == dy[None])  # the agent stands in an open door
-    )
-    mask = (is_open.astype(np.int64) << ids[None]).sum(axis=1)
-    return encode_state(w, x, y, direction, mask)
+    door_xy = np.argwhere(door >= 0)  # raster order, as maze_tables numbers the doors
+    x, y, direction, mask = read_pose(obs, door_xy, len(door_xy))
+    return encode_state(obs.shape[1], x, y, direction, mask)
 
 
 @dataclass

@@ -47,7 +47,7 @@ from gymnasium.vector.utils import batch_space
 from stages.records import read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
 from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, MazeBatch, as_actions
-from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR
+from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, read_pose
 
 REWARDS = ("sparse", "embedding")
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
@@ -250,15 +250,8 @@ class MazeSequence:
         ckpt_obs = frames.obs[ckpt]
         # Each checkpoint's state, as the cache keys it: agent cell and direction,
         # doors open where the frame shows an open door or the agent standing in one.
-        c = np.arange(len(ckpt))
-        agent_xy = np.argwhere(ckpt_obs[..., 0] == OBJ_AGENT)[:, 1:]
-        doors = door_pos[ckpt_maze]  # [C, MAX_DOORS, 2]
-        cell = ckpt_obs[c[:, None], doors[..., 0], doors[..., 1]]  # [C, MAX_DOORS, 3]
-        is_open = ((cell[..., 0] == OBJ_DOOR) & (cell[..., 2] == DOOR_OPEN)) | (cell[..., 0] == OBJ_AGENT)
-        is_open &= np.arange(MAX_DOORS) < num_doors[ckpt_maze][:, None]
-        mask = (is_open * (1 << np.arange(MAX_DOORS))).sum(axis=1)
-        direction = ckpt_obs[c, agent_xy[:, 0], agent_xy[:, 1], 2].astype(np.int64)
-        ckpt_key = state_keys(ckpt_maze, mask, agent_xy.astype(np.int64), direction, grid_size)
+        x, y, direction, mask = read_pose(ckpt_obs, door_pos[ckpt_maze], num_doors[ckpt_maze])
+        ckpt_key = state_keys(ckpt_maze, mask, np.stack([x, y], axis=1), direction, grid_size)
         return cls(
             size=grid_size,
             start_obs=start_obs,

@@ -86,6 +86,27 @@ class MazeLayout:
         return grid
 
 
+def read_pose(obs: np.ndarray, door_xy: np.ndarray, num_doors) -> tuple[np.ndarray, ...]:
+    """What full observations show of the agent: x, y, direction and the open-door mask.
+
+    obs uint8[F, W, W, 3]; door_xy int[D, 2] (one maze) or int[F, D, 2] (per frame):
+    bit k of the mask is door k, open when its cell shows an open door or the agent
+    (who can only stand in an open door); slots k ≥ num_doors (scalar or int[F]) are
+    ignored. Returns int64 arrays of length F.
+    """
+    f, w = obs.shape[:2]
+    flat = (obs[..., 0] == OBJ_AGENT).reshape(f, -1).argmax(axis=1)
+    x, y = flat // w, flat % w
+    direction = obs[np.arange(f), x, y, 2].astype(np.int64)
+    door_xy = np.broadcast_to(door_xy, (f, *np.shape(door_xy)[-2:]))
+    d = door_xy.shape[1]
+    cell = obs[np.arange(f)[:, None], door_xy[..., 0], door_xy[..., 1]]  # [F, D, 3]
+    is_open = ((cell[..., 0] == OBJ_DOOR) & (cell[..., 2] == DOOR_OPEN)) | (cell[..., 0] == OBJ_AGENT)
+    is_open &= np.arange(d) < np.reshape(num_doors, (-1, 1))
+    mask = (is_open.astype(np.int64) << np.arange(d, dtype=np.int64)).sum(axis=1)
+    return x.astype(np.int64), y.astype(np.int64), direction, mask
+
+
 @cache
 def room_capacity(w: int, h: int) -> int:
     """Most rooms of at least MIN_ROOM×MIN_ROOM that guillotine cuts fit in a w×h interior."""
