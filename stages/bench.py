@@ -45,13 +45,13 @@ def bench_demos(repeats: int, mazes: int, workers: int) -> None:
 
 def bench_pairs(repeats: int, dataset_name: str = "maze16_10k") -> None:
     import tempfile
-    from pathlib import Path
 
     from stages.pairs import run_pairs
     from stages.params import load_params
+    from stages.paths import DatasetPaths
 
     params = load_params()
-    frames = Path("data/demos") / dataset_name / "frames.parquet"
+    frames = DatasetPaths(dataset_name).frames
     if not frames.exists():
         raise SystemExit(f"{frames} missing: run `dvc repro demos@{dataset_name}` first")
     times = []
@@ -104,6 +104,7 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
     import torch
 
     from stages.params import load_params
+    from stages.paths import DatasetPaths
     from stages.task import MazeSequence, MazeSequenceEnv
 
     torch.set_num_threads(1)  # one thread while collecting rollouts (DESIGN §7)
@@ -117,7 +118,7 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
         ),
     }  # fmt: skip
     params = load_params()
-    demos = Path("data/demos") / dataset_name
+    demos = DatasetPaths(dataset_name).demos
     if not demos.exists():
         raise SystemExit(f"{demos} missing: run `dvc repro demos@{dataset_name}` first")
     sequence = MazeSequence.from_demos(demos, 16, params.checkpoint_every)

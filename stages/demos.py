@@ -26,6 +26,7 @@ import stages  # noqa: F401  (registers the environments)
 from stages.atomic import atomic_dir, write_json
 from stages.expert import MazeSolver
 from stages.params import DatasetParams, DemosParams, load_params, stage_parser
+from stages.paths import DatasetPaths
 from stages.records import Frames, write_frames, write_mazes, write_mcap
 from stages.world import env_id
 from stages.world.render import png, render_frames
@@ -194,8 +195,8 @@ def main(argv: list[str] | None = None) -> None:
     summary = run_demos(
         dataset,
         params.demos,
-        Path("data/demos") / args.dataset,
-        Path("reports/demos") / f"{args.dataset}.json",
+        DatasetPaths(args.dataset).demos,
+        DatasetPaths(args.dataset).demos_report,
         workers=args.workers,
         progress=True,
     )

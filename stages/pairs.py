@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 from stages.atomic import atomic_dir, write_json
 from stages.expert.oracle import PairOracle
 from stages.params import DatasetParams, PairsParams, ParamsError, load_params, stage_parser
+from stages.paths import DatasetPaths
 from stages.records import PAIR_COLUMNS, PARQUET_OPTS, Frames, arrow_schema, read_frames
 
 SPLITS = ("train", "val", "test")
@@ -220,13 +221,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = stage_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
-    dataset = params.dataset(args.dataset)
+    dataset, paths = params.dataset(args.dataset), DatasetPaths(args.dataset)
     report = run_pairs(
         dataset,
         params.pairs,
-        Path("data/demos") / args.dataset / "frames.parquet",
-        Path("data/pairs") / args.dataset,
-        Path("reports/pairs") / f"{args.dataset}.json",
+        paths.frames,
+        paths.pairs,
+        paths.pairs_report,
         progress=True,
     )
     for s in SPLITS:

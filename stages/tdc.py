@@ -32,6 +32,7 @@ from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, write
 from stages.encoders.train import Runtime, fit, resolve_runtime
 from stages.pairs import PairSplit
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
+from stages.paths import DatasetPaths
 
 
 class PairTask:
@@ -170,16 +171,16 @@ def main(argv: list[str] | None = None) -> None:
     parser = stage_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
-    name = args.dataset
+    name, paths = args.dataset, DatasetPaths(args.dataset)
     metrics = run_tdc(
         params.dataset(name),
         params.pairs.buckets,
         params.tdc,
-        Path("data/demos") / name / "frames.parquet",
-        Path("data/pairs") / name,
-        Path("data/encoders") / name / "tdc.pt",
-        Path("reports/encoders") / name / "tdc",
-        pairs_report=Path("reports/pairs") / f"{name}.json",
+        paths.frames,
+        paths.pairs,
+        paths.encoder("tdc"),
+        paths.encoder_reports("tdc"),
+        pairs_report=paths.pairs_report,
         progress=True,
     )
     t, o = metrics["test"], metrics["oracle_test"] or {}

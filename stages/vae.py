@@ -29,6 +29,7 @@ from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetC
 from stages.encoders.report import write_curves
 from stages.encoders.train import Runtime, fit, resolve_runtime
 from stages.params import DatasetParams, VaeParams, load_params, stage_parser
+from stages.paths import DatasetPaths
 from stages.world.maze import OBJ_AGENT
 
 EVAL_SEED = 12345  # the posterior samples of evaluation: fixed, so scores are reproducible
@@ -180,14 +181,14 @@ def main(argv: list[str] | None = None) -> None:
     parser = stage_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
-    name = args.dataset
+    name, paths = args.dataset, DatasetPaths(args.dataset)
     metrics = run_vae(
         params.dataset(name),
         params.vae,
-        Path("data/demos") / name / "frames.parquet",
-        Path("data/pairs") / name,
-        Path("data/encoders") / name / "vae.pt",
-        Path("reports/encoders") / name / "vae",
+        paths.frames,
+        paths.pairs,
+        paths.encoder("vae"),
+        paths.encoder_reports("vae"),
         progress=True,
     )
     t = metrics["test"]
