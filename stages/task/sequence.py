@@ -46,7 +46,7 @@ from gymnasium.vector.utils import batch_space
 
 from stages.records import read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
-from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, MazeBatch, as_actions
+from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, TERMINATED, MazeBatch, as_actions
 from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, read_pose
 
 REWARDS = ("sparse", "embedding")
@@ -340,9 +340,11 @@ class MazeSequenceEnv(VectorEnv):
         self._miss_frames = np.empty((2 * n, w, w, 3), dtype=np.uint8)
         self._load_envs = np.empty(n, dtype=np.int64)
         self._load_maze = np.empty(n, dtype=np.int64)
-        self._goal = np.empty(n, dtype=np.bool_)
-        self._no_reward = np.empty(n)  # minigrid's reward and truncation: the task has its own
-        self._no_truncation = np.empty(n, dtype=np.bool_)
+        # minigrid's reward and termination flags: the task has its own, but `goal` is minigrid's
+        # `terminated` (the agent stepped onto the goal).
+        self._no_reward = np.empty(n)
+        self._flags = np.empty((2, n), dtype=np.bool_)
+        self._goal = self._flags[TERMINATED]
         self._no_goal = np.empty((n, 1), np.float32)
         self._tau2 = self.tau * self.tau
         self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
@@ -417,9 +419,8 @@ class MazeSequenceEnv(VectorEnv):
         embedding = self.reward_kind == "embedding"
         resetting, goal = self._autoreset, self._goal
         # The maze dynamics; envs restarting their episode stand still (their action is ignored).
-        # `goal` is minigrid's `terminated`: the agent stepped onto the goal. The kernel sets
-        # ended flags in its `ended` argument: a copy, so that `resetting` stays the mask.
-        b.step(actions, resetting.copy(), self._no_reward, goal, self._no_truncation)
+        # The kernel sets ended flags in its `ended` argument: a copy, so that `resetting` stays the mask.
+        b.step(actions, resetting.copy(), self._no_reward, self._flags)
         if embedding:
             misses = _visit(
                 self.episode, resetting, goal, seq.num_mazes, self._start_key, seq.start_obs,

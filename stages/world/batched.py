@@ -9,8 +9,9 @@ the `vector_entry_point` of the `MiniGrid-RoomsMaze-*` ids:
     gymnasium.make_vec(id, num_envs=N, vectorization_mode="sync")                # minigrid
 
 The two agree exactly, step by step (tests/test_batched.py): same mazes for the
-same seeds (both call `generate_layout` on the generator gymnasium's
-`reset(seed=)` makes), same observations, rewards (1 − 0.9·step/max_steps, in
+same seeds (minigrid calls `generate_layout` on the generator gymnasium's
+`reset(seed=)` makes, this env `layout_kernel.draw_layouts`, its numba twin, on
+the same generators), same observations, rewards (1 − 0.9·step/max_steps, in
 float64), terminations, truncations, and `SyncVectorEnv`'s seed and autoreset
 rules.
 
@@ -35,6 +36,22 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from stages.world.layout_kernel import (
+    GOAL_X,
+    GOAL_Y,
+    MAX_ROOMS,
+    MAX_SIZE,
+    NUM_ROOMS,
+    POSE_LEN,
+    START_DIR,
+    START_X,
+    START_Y,
+    as_layout,
+    bit_source,
+    capacity_table,
+    draw_layouts,
+    layout_arrays,
+)
 from stages.world.maze import (
     COLOR_GREEN,
     COLOR_GREY,
@@ -50,7 +67,6 @@ from stages.world.maze import (
     OBJ_WALL,
     MazeLayout,
     check_rooms,
-    generate_layout,
 )
 
 NUM_ACTIONS = 7  # minigrid's Actions: left, right, forward, pickup, drop, toggle, done
@@ -59,30 +75,39 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 
 # ---------------------------------------------------------------- numba core
 #
-# Two kernels hold the dynamics, each one loop over all mazes: `_step_mazes`
-# moves them, `_load_mazes` puts mazes in their start state. The gymnasium env
-# below and the maze-sequence task (stages/task/sequence.py) both call them from
-# Python. They are not numba helpers called from other kernels on purpose: numba
-# then passes every array with a reference count update (~100 ns per maze and
-# step, 5x the step itself), and its on-disk cache would not notice an edit here
-# in a kernel cached in another file.
+# Kernels hold the dynamics, each one loop over all mazes: `_step_mazes` moves
+# them, `_load_mazes` (from tables of start states) and `_load_layouts` (from
+# drawn layouts) put mazes in their start state. The gymnasium env below and the
+# maze-sequence task (stages/task/sequence.py) call them from Python. They are
+# not numba helpers called from other kernels on purpose: numba then passes
+# every array with a reference count update (~100 ns per maze and step, 5x the
+# step itself), and its on-disk cache would not notice an edit here in a kernel
+# cached in another file. (`_load_layouts` calls `_encode_layout`, once per
+# reset and in this file: neither concern applies.)
 
 #: Columns of `MazeBatch.agent`, int64[N, 3].
 AGENT_X, AGENT_Y, AGENT_DIR = 0, 1, 2
+#: Planes of `MazeBatch.grids` (cells, observations) and rows of the step's `flags`.
+CELLS, OBS = 0, 1
+TERMINATED, TRUNCATED = 0, 1
 
 
 @numba.njit(cache=True)
-def _step_mazes(cells, obs, agent, step_count, actions, ended, max_steps, rewards, terminated, truncated):
+def _step_mazes(grids, agent, step_count, actions, ended, max_steps, rewards, flags):
     """Step every maze i with ended[i] False (the others are being reset and stand still).
 
-    cells uint8[N, W, W, 3]: the grid encoding without the agent (doors' state
-    live here); obs uint8[N, W, W, 3]: cells with the agent drawn in, kept up to
-    date cell by cell rather than recomputed (two cells change per step at most).
-    On return ended[i] = terminated[i] or truncated[i]. Returns (the index of
-    the first unknown action, checked before any maze moves, or -1; the number
-    of mazes that ended). One call does what five numpy calls would (~0.5 µs
-    each, while the step itself is ~1 µs per 64 mazes).
+    grids uint8[2, N, W, W, 3]: grids[CELLS] the grid encoding without the
+    agent (doors' state live here), grids[OBS] the same with the agent drawn
+    in, kept up to date cell by cell rather than recomputed (two cells change
+    per step at most). flags bool[2, N]: terminated, truncated. On return
+    ended[i] = terminated[i] or truncated[i]. Returns (the index of the first
+    unknown action, checked before any maze moves, or -1; the number of mazes
+    that ended). One call does what five numpy calls would (~0.5 µs each, while
+    the step itself is ~1 µs per 64 mazes); each array argument costs ~0.2 µs
+    of dispatch, hence the packed grids and flags.
     """
+    cells, obs = grids[CELLS], grids[OBS]
+    terminated, truncated = flags[TERMINATED], flags[TRUNCATED]
     for i in range(actions.shape[0]):
         if actions[i] < 0 or actions[i] >= NUM_ACTIONS:
             return i, 0
@@ -164,6 +189,27 @@ def _encode_layout(enc, rooms, doors, door_colors, goal_x, goal_y, sx, sy, sd):
 
 
 @numba.njit(cache=True)
+def _load_layouts(cells, obs, agent, step_count, door_pos, num_doors, envs, rooms, doors, colors, pose):
+    """Put maze envs[j] in the start state of the layout in row envs[j] of the tables after them.
+
+    The tables are `layout_kernel.draw_layout`'s four arrays with a leading env axis.
+    """
+    for j in range(envs.shape[0]):
+        i = envs[j]
+        r = pose[i, NUM_ROOMS]
+        x, y, d = pose[i, START_X], pose[i, START_Y], pose[i, START_DIR]
+        _encode_layout(
+            obs[i], rooms[i, :r], doors[i, : r - 1], colors[i, : r - 1], pose[i, GOAL_X], pose[i, GOAL_Y], x, y, d
+        )
+        cells[i] = obs[i]
+        cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
+        agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, d
+        step_count[i] = 0
+        num_doors[i] = r - 1
+        door_pos[i] = doors[i]
+
+
+@numba.njit(cache=True)
 def _door_masks(cells, door_pos, num_doors, out):
     """out[i] = bit k set where door k of maze i is open."""
     for i in range(cells.shape[0]):
@@ -184,8 +230,9 @@ class MazeBatch:
     def __init__(self, num_envs: int, size: int, max_steps: int):
         n, w = num_envs, size
         self.num_envs, self.size, self.max_steps = n, size, max_steps
-        self.cells = np.zeros((n, w, w, 3), dtype=np.uint8)
-        self.obs = np.zeros((n, w, w, 3), dtype=np.uint8)
+        #: cells and obs in one array (one kernel argument); `cells` and `obs` are views of it.
+        self.grids = np.zeros((2, n, w, w, 3), dtype=np.uint8)
+        self.cells, self.obs = self.grids[CELLS], self.grids[OBS]
         #: (x, y, direction) per maze; `pos` and `direction` are views of it.
         self.agent = np.zeros((n, 3), dtype=np.int64)
         self.pos = self.agent[:, AGENT_X : AGENT_Y + 1]
@@ -201,26 +248,30 @@ class MazeBatch:
             envs, which, start_obs, start, doors, num_doors,
         )  # fmt: skip
 
+    def load_layouts(self, envs: np.ndarray, rooms, doors, colors, pose) -> None:
+        """Put mazes envs in the start states of the layouts in their rows of the tables (`_load_layouts`)."""
+        _load_layouts(
+            self.cells, self.obs, self.agent, self.step_count, self.door_pos, self.num_doors,
+            envs, rooms, doors, colors, pose,
+        )  # fmt: skip
+
     def load_layout(self, i: int, layout: MazeLayout) -> None:
         """Put maze i in the start state of `layout`."""
-        rooms = np.array([(r.x0, r.y0, r.w, r.h) for r in layout.rooms], dtype=np.int64)
-        (sx, sy), (gx, gy) = layout.start_pos, layout.goal_pos
-        enc = np.empty((1, self.size, self.size, 3), dtype=np.uint8)
-        _encode_layout(enc[0], rooms, layout.doors, layout.door_colors, gx, gy, sx, sy, layout.start_dir)
-        doors = np.zeros((1, MAX_DOORS, 2), dtype=np.int64)
-        doors[0, : len(layout.doors)] = layout.doors
-        start = np.array([[sx, sy, layout.start_dir]], dtype=np.int64)
-        self.load(np.array([i]), np.zeros(1, dtype=np.int64), enc, start, doors, np.array([len(layout.doors)]))
+        tables = []
+        for a in layout_arrays(layout):  # row i of tables, as `_load_layouts` reads them
+            tables.append(np.zeros((i + 1, *a.shape), dtype=a.dtype))
+            tables[-1][i] = a
+        self.load_layouts(np.array([i]), *tables)
 
-    def step(self, actions: np.ndarray, ended: np.ndarray, rewards, terminated, truncated) -> int:
+    def step(self, actions: np.ndarray, ended: np.ndarray, rewards: np.ndarray, flags: np.ndarray) -> int:
         """Step the mazes where not `ended` (see `_step_mazes`); returns how many ended.
 
+        rewards float64[N], flags bool[2, N] (terminated, truncated) are filled.
         ValueError on an unknown action, before any maze moves (minigrid raises too).
         """
         bad, num_ended = _step_mazes(
-            self.cells, self.obs, self.agent, self.step_count, actions, ended, self.max_steps,
-            rewards, terminated, truncated,
-        )  # fmt: skip
+            self.grids, self.agent, self.step_count, actions, ended, self.max_steps, rewards, flags
+        )
         if bad >= 0:
             raise unknown_action(actions, bad)
         return num_ended
@@ -289,6 +340,8 @@ class BatchedRoomsMazeEnv(VectorEnv):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         check_rooms(size, min_rooms, max_rooms)
+        if size > MAX_SIZE:
+            raise ValueError(f"size = {size}: the batched env draws mazes up to {MAX_SIZE}x{MAX_SIZE}")
         self.size, self.min_rooms, self.max_rooms = size, min_rooms, max_rooms
         self.max_steps = max_steps if max_steps is not None else 4 * size * size
         self.num_envs, self.copy = num_envs, copy
@@ -299,26 +352,56 @@ class BatchedRoomsMazeEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.batch = MazeBatch(num_envs, size, self.max_steps)
-        #: Per-env generator, as each minigrid env's `np_random`.
+        #: Per-env generator, as each minigrid env's `np_random`, and where `draw_layouts` finds
+        #: its bit generator (`layout_kernel.bit_source`, kept beside it).
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
-        self.layouts: list[MazeLayout | None] = [None] * num_envs
+        self._bits = np.zeros((num_envs, 2), dtype=np.int64)
+        # The maze each env plays, as `layout_kernel.draw_layout` draws it (a row per env).
+        self._rooms = np.zeros((num_envs, MAX_ROOMS, 4), dtype=np.int64)
+        self._doors = np.zeros((num_envs, MAX_DOORS, 2), dtype=np.int64)
+        self._colors = np.zeros((num_envs, MAX_DOORS), dtype=np.int64)
+        self._pose = np.zeros((num_envs, POSE_LEN), dtype=np.int64)
+        self._capacity = capacity_table(size)
+        self._layouts: dict[int, MazeLayout] = {}  # built on demand (`layouts`)
         #: Envs whose episode ended on the last step (NEXT_STEP resets them on this one).
         self._ended = np.zeros(num_envs, dtype=np.bool_)
         self._num_ended = 0
         self._all = np.ones(num_envs, dtype=np.bool_)
 
-    def _reset_env(self, i: int, seed: int | None = None) -> None:
+    @property
+    def layouts(self) -> list[MazeLayout | None]:
+        """The maze each env plays now (None before its first reset), as `generate_layout` gives it."""
+        out: list[MazeLayout | None] = []
+        for i in range(self.num_envs):
+            if i not in self._layouts and self.rngs[i] is not None:
+                tables = (self._rooms, self._doors, self._colors, self._pose)
+                self._layouts[i] = as_layout(self.size, *(t[i] for t in tables))
+            out.append(self._layouts.get(i))
+        return out
+
+    def _seed_env(self, i: int, seed: int | None) -> None:
         # gymnasium.Env.reset(seed=): reseed if given, else keep (or lazily create) the generator.
         if seed is not None:
             self.rngs[i], _ = seeding.np_random(seed)
         elif self.rngs[i] is None:
             self.rngs[i], _ = seeding.np_random()
-        layout = generate_layout(self.rngs[i], self.size, self.min_rooms, self.max_rooms)
-        self.layouts[i] = layout
-        self.batch.load_layout(i, layout)
+        else:
+            return
+        self._bits[i] = bit_source(self.rngs[i])
 
-    def _obs(self) -> np.ndarray:
-        return self.batch.obs.copy() if self.copy else self.batch.obs
+    def _reset_envs(self, envs: np.ndarray) -> None:
+        """Draw the next maze of each env in envs from its generator and put it at its start."""
+        tables = self._rooms, self._doors, self._colors, self._pose
+        # draw_layouts = generate_layout on each env's generator (tests/test_layout_kernel.py).
+        failed = draw_layouts(envs, self._bits, self.size, self.min_rooms, self.max_rooms, self._capacity, *tables)
+        if failed >= 0:
+            raise RuntimeError(
+                f"no maze layout could be drawn for env {failed} (rooms {self.min_rooms}..{self.max_rooms})"
+            )
+        self.batch.load_layouts(envs, *tables)
+        if self._layouts:
+            for i in envs.tolist():
+                self._layouts.pop(i, None)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if seed is None:
@@ -339,15 +422,17 @@ class BatchedRoomsMazeEnv(VectorEnv):
                 raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
             if not mask.any():
                 raise ValueError("options['reset_mask'] must contain at least one True value")
-        for i in np.flatnonzero(mask):
-            self._reset_env(int(i), seeds[i])
+        envs = np.flatnonzero(mask)
+        for i in envs.tolist():
+            self._seed_env(i, seeds[i])
+        self._reset_envs(envs)
         self._ended[mask] = False
         self._num_ended = int(self._ended.sum())
-        return self._obs(), {}
+        return (self.batch.obs.copy() if self.copy else self.batch.obs), {}
 
     def step(self, actions):
         actions = as_actions(actions, self.num_envs)
-        b, n, infos = self.batch, self.num_envs, {}
+        b, infos = self.batch, {}
         if self._num_ended:
             if self.autoreset_mode == AutoresetMode.DISABLED:
                 raise RuntimeError(
@@ -355,17 +440,17 @@ class BatchedRoomsMazeEnv(VectorEnv):
                 )
             if self.autoreset_mode == AutoresetMode.NEXT_STEP:
                 check_action_range(actions)  # a bad action changes nothing, reset included
-                for i in np.flatnonzero(self._ended):
-                    self._reset_env(int(i))
-        # Fresh arrays each step, as SyncVectorEnv returns (np.empty: ~0.3 µs, a copy ~0.5 µs).
-        rewards, terminated, truncated = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+                self._reset_envs(np.flatnonzero(self._ended))
+        # Fresh arrays each step, as SyncVectorEnv returns; terminated and truncated are rows of one.
+        rewards, flags = np.empty(self.num_envs), np.empty((2, self.num_envs), dtype=np.bool_)
         # The envs just reset (_ended) stand still; _ended then marks those that end now.
-        self._num_ended = b.step(actions, self._ended, rewards, terminated, truncated)
+        self._num_ended = b.step(actions, self._ended, rewards, flags)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and self._num_ended:
             # Reset at once; the episode's last observation goes in info["final_obs"].
-            for i in np.flatnonzero(self._ended):
-                infos = self._add_info(infos, {"final_obs": b.obs[i].copy(), "final_info": {}}, int(i))
-                self._reset_env(int(i))
+            ended = np.flatnonzero(self._ended)
+            for i in ended.tolist():
+                infos = self._add_info(infos, {"final_obs": b.obs[i].copy(), "final_info": {}}, i)
+            self._reset_envs(ended)
             self._ended[:] = False
             self._num_ended = 0
-        return self._obs(), rewards, terminated, truncated, infos
+        return (b.obs.copy() if self.copy else b.obs), rewards, flags[TERMINATED], flags[TRUNCATED], infos
