@@ -46,7 +46,7 @@ from gymnasium.vector.utils import batch_space
 
 from stages.records import read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
-from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, TERMINATED, MazeBatch, as_actions
+from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, MazeBatch, as_actions
 from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, read_pose
 
 REWARDS = ("sparse", "embedding")
@@ -65,6 +65,15 @@ NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
 
 #: Columns of `MazeSequenceEnv.episode`, int64[N, 6].
 MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
+#: Rows of `MazeSequenceEnv._flags`, bool[3, N]: minigrid's terminated (the agent stepped onto its
+#: maze's goal) and truncated (unused: the task has its own time limit), as `MazeBatch.step` fills
+#: the first two; and the envs whose episode ended last step (the next one restarts them).
+GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
+#: A step's fresh outputs, packed (each kernel argument costs ~0.2 µs of dispatch): rows of
+#: float64[2, N], int64[5, N] and bool[3, N].
+REWARD, MEAN_STEPS = range(2)
+MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS = range(5)
+OUT_TERMINATED, OUT_TRUNCATED, OUT_ENDED = range(3)
 
 
 @numba.njit(cache=True, inline="always")
@@ -79,21 +88,22 @@ def _state_key(maze, cells, door_pos, num_doors, agent, size, i):
 
 @numba.njit(cache=True)
 def _visit(
-    episode, resetting, goal, num_mazes, start_key, start_obs, cells, obs, door_pos, num_doors, agent,
-    table, visit, miss_keys, miss_frames,
+    episode, flags, num_mazes, start_key, start_obs, grids, door_pos, num_doors, agent, table, visit, miss_keys,
+    miss_frames,
 ):  # fmt: skip
     """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
     its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames.
     Returns how many."""
+    cells, obs = grids[0], grids[1]
     size = cells.shape[1]
     misses = 0
-    for i in range(resetting.shape[0]):
+    for i in range(flags.shape[1]):
         visit[i, 0] = visit[i, 1] = EMPTY
-        if resetting[i]:
+        if flags[RESTART, i]:
             continue
         m = episode[i, MAZE]
         visit[i, 0] = _state_key(m, cells, door_pos, num_doors, agent, size, i)
-        if goal[i] and m + 1 < num_mazes:
+        if flags[GOAL, i] and m + 1 < num_mazes:
             visit[i, 1] = start_key[m + 1]
         for v in range(2):
             key = visit[i, v]
@@ -131,29 +141,29 @@ def _pay(episode, i, key, table, rows, store, checkpoint_emb, num_checkpoints, t
 
 @numba.njit(cache=True)
 def _settle(
-    episode, resetting, goal, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint,
-    num_mazes, tau2, time_limit, goal_pay, embedding,
-    reward, terminated, truncated, load_envs, load_maze, goal_obs, mazes_solved, max_checkpoint, mean_steps,
+    episode, flags, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint,
+    num_mazes, tau2, time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs,
 ):  # fmt: skip
-    """Rewards, pointers, hand-overs, time limit and episode-end figures of one step; resetting[i] is
-    set where env i's episode ends now (the next step restarts it). Returns how many mazes to load
-    (load_envs[:k] gets maze load_maze[:k]) and how many episodes ended."""
+    """Rewards, pointers, hand-overs, time limit, infos and episode-end figures of one step, into the
+    rows of out_f, out_i, out_b; flags[RESTART, i] is set where env i's episode ends now (the next
+    step restarts it). Returns (how many mazes to load: loads[0, :k] gets maze loads[1, :k]; how many
+    episodes ended)."""
     num_checkpoints = checkpoint_emb.shape[0] - 1  # its last row is the zero "goal" past the end
-    loads = ends = 0
-    for i in range(resetting.shape[0]):
-        r, term, trunc = 0.0, False, False
-        if resetting[i]:  # NEXT_STEP autoreset: the sequence starts again; the action was ignored
+    k = ends = 0
+    for i in range(flags.shape[1]):
+        r, term, trunc, loaded = 0.0, False, False, False
+        if flags[RESTART, i]:  # NEXT_STEP autoreset: the sequence starts again; the action was ignored
             episode[i, MAZE] = episode[i, POINTER] = episode[i, IDLE] = 0
             episode[i, SOLVED] = episode[i, SOLVED_STEPS] = 0
             episode[i, LAST_PAID] = -1
-            load_envs[loads], load_maze[loads] = i, 0
-            loads += 1
+            loads[0, k], loads[1, k], loaded = i, 0, True
+            k += 1
         else:
             progress = False
             if embedding and _pay(episode, i, visit[i, 0], table, rows, store, checkpoint_emb, num_checkpoints, tau2):
                 r += 1.0
                 progress = True
-            if goal[i]:  # the agent stepped onto its maze's goal
+            if flags[GOAL, i]:  # the agent stepped onto its maze's goal
                 r += goal_pay
                 progress = True
                 episode[i, SOLVED] += 1
@@ -163,8 +173,8 @@ def _settle(
                     term = True
                 else:
                     episode[i, MAZE] = m
-                    load_envs[loads], load_maze[loads] = i, m
-                    loads += 1
+                    loads[0, k], loads[1, k], loaded = i, m, True
+                    k += 1
                     episode[i, POINTER] = max(episode[i, POINTER], first_checkpoint[m])
                     # The next maze's start state is visited too (it follows the goal in the video).
                     if embedding and _pay(
@@ -173,19 +183,22 @@ def _settle(
                         r += 1.0
             episode[i, IDLE] = 0 if progress else episode[i, IDLE] + 1
             trunc = not term and episode[i, IDLE] >= time_limit
-        reward[i], terminated[i], truncated[i] = r, term, trunc
         done = term or trunc
-        resetting[i] = done
+        out_f[REWARD, i] = r
+        out_b[OUT_TERMINATED, i], out_b[OUT_TRUNCATED, i], out_b[OUT_ENDED, i] = term, trunc, done
+        flags[RESTART, i] = done
         ends += done
         if embedding:  # a plain loop: numba's row assignment checks for overlap, ~10x slower
             p = episode[i, POINTER]
-            for k in range(goal_obs.shape[1]):
-                goal_obs[i, k] = checkpoint_emb[p, k]
+            for c in range(goal_obs.shape[1]):
+                goal_obs[i, c] = checkpoint_emb[p, c]
         solved = episode[i, SOLVED]
-        mazes_solved[i] = solved if done else 0
-        max_checkpoint[i] = episode[i, LAST_PAID] if done else -1
-        mean_steps[i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
-    return loads, ends
+        out_i[MAZES_SOLVED, i] = solved if done else 0
+        out_i[MAX_CHECKPOINT, i] = episode[i, LAST_PAID] if done else -1
+        out_f[MEAN_STEPS, i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
+        out_i[INFO_MAZE, i], out_i[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
+        out_i[INFO_MAZE_STEPS, i] = 0 if loaded else step_count[i]  # a loaded maze starts at step 0
+    return k, ends
 
 
 @dataclass(frozen=True)
@@ -328,7 +341,9 @@ class MazeSequenceEnv(VectorEnv):
         self.episode = np.zeros((n, 6), dtype=np.int64)
         self.maze, self.pointer, self.last_paid = (self.episode[:, c] for c in (MAZE, POINTER, LAST_PAID))
         self.idle, self.solved, self.solved_steps = (self.episode[:, c] for c in (IDLE, SOLVED, SOLVED_STEPS))
-        self._autoreset = np.zeros(n, dtype=np.bool_)
+        self._flags = np.zeros((3, n), dtype=np.bool_)  # rows GOAL, MINIGRID_TRUNCATED, RESTART
+        self._autoreset = self._flags[RESTART]
+        self._num_ended = 0  # episodes that ended on the last step
         self._all = np.ones(n, dtype=np.bool_)
         # Each maze's start state as `MazeBatch.load` takes it, and as the cache keys it.
         self._start = np.column_stack([sequence.start_pos, sequence.start_dir]).astype(np.int64)
@@ -338,13 +353,8 @@ class MazeSequenceEnv(VectorEnv):
         self._visit = np.empty((n, 2), dtype=np.int64)
         self._miss_keys = np.empty(2 * n, dtype=np.int64)
         self._miss_frames = np.empty((2 * n, w, w, 3), dtype=np.uint8)
-        self._load_envs = np.empty(n, dtype=np.int64)
-        self._load_maze = np.empty(n, dtype=np.int64)
-        # minigrid's reward and termination flags: the task has its own, but `goal` is minigrid's
-        # `terminated` (the agent stepped onto the goal).
-        self._no_reward = np.empty(n)
-        self._flags = np.empty((2, n), dtype=np.bool_)
-        self._goal = self._flags[TERMINATED]
+        self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
+        self._no_reward = np.empty(n)  # minigrid's reward: the task has its own
         self._no_goal = np.empty((n, 1), np.float32)
         self._tau2 = self.tau * self.tau
         self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
@@ -369,26 +379,20 @@ class MazeSequenceEnv(VectorEnv):
         s = self.seq
         self.batch.load(envs, mazes, s.start_obs, self._start, s.door_pos, s.num_doors)
 
-    def _infos(self, ends: int, ep: tuple[np.ndarray, ...] | None = None) -> dict[str, Any]:
+    def _infos(self, out_i: np.ndarray | None = None, out_f=None, out_b=None) -> dict[str, Any]:
+        """The step's info dict from `_settle`'s outputs (None: after a reset, from the state)."""
         every = self._all.copy()
-        info = {
-            "maze": self.maze.copy(),
-            "_maze": every,
-            "checkpoint": self.last_paid.copy(),
-            "_checkpoint": every,
-            "maze_steps": self.batch.step_count.copy(),
-            "_maze_steps": every,
-        }
-        if ends:
-            done = self._autoreset.copy()
-            info.update(
-                mazes_solved=ep[0],
-                _mazes_solved=done,
-                max_checkpoint=ep[1],
-                _max_checkpoint=done.copy(),
-                mean_steps_per_maze=ep[2],
-                _mean_steps_per_maze=done.copy(),
-            )
+        if out_i is None:
+            maze, checkpoint, steps = self.maze.copy(), self.last_paid.copy(), self.batch.step_count.copy()
+        else:
+            maze, checkpoint, steps = out_i[INFO_MAZE], out_i[INFO_CHECKPOINT], out_i[INFO_MAZE_STEPS]
+        info = {"maze": maze, "_maze": every, "checkpoint": checkpoint, "_checkpoint": every}
+        info["maze_steps"], info["_maze_steps"] = steps, every
+        if out_b is not None and self._num_ended:
+            done = out_b[OUT_ENDED]
+            info["mazes_solved"], info["_mazes_solved"] = out_i[MAZES_SOLVED], done
+            info["max_checkpoint"], info["_max_checkpoint"] = out_i[MAX_CHECKPOINT], done
+            info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = out_f[MEAN_STEPS], done
         return info
 
     def _observation(self, goal: np.ndarray | None) -> dict[str, np.ndarray]:
@@ -410,34 +414,34 @@ class MazeSequenceEnv(VectorEnv):
         self.episode[envs] = 0
         self.last_paid[envs] = -1
         self._autoreset[envs] = False
+        self._num_ended = int(self._autoreset.sum())
         goal = self.checkpoint_emb[self.pointer] if self.reward_kind == "embedding" else None
-        return self._observation(goal), self._infos(0)
+        return self._observation(goal), self._infos()
 
     def step(self, actions):
         actions = as_actions(actions, self.num_envs)
-        b, seq, n, c = self.batch, self.seq, self.num_envs, self.cache
+        b, seq, n, c, flags = self.batch, self.seq, self.num_envs, self.cache, self._flags
         embedding = self.reward_kind == "embedding"
-        resetting, goal = self._autoreset, self._goal
-        # The maze dynamics; envs restarting their episode stand still (their action is ignored).
-        # The kernel sets ended flags in its `ended` argument: a copy, so that `resetting` stays the mask.
-        b.step(actions, resetting.copy(), self._no_reward, self._flags)
+        # The maze dynamics into flags[GOAL] (and the unused truncation); envs restarting their episode
+        # stand still (their action is ignored). The kernel sets ended flags in its `ended` argument:
+        # a copy, so that flags[RESTART] stays the mask.
+        b.step(actions, self._autoreset.copy(), self._no_reward, flags[:2])
         if embedding:
             misses = _visit(
-                self.episode, resetting, goal, seq.num_mazes, self._start_key, seq.start_obs,
-                b.cells, b.obs, b.door_pos, b.num_doors, b.agent, c.keys, self._visit,
-                self._miss_keys, self._miss_frames,
+                self.episode, flags, seq.num_mazes, self._start_key, seq.start_obs, b.grids, b.door_pos,
+                b.num_doors, b.agent, c.keys, self._visit, self._miss_keys, self._miss_frames,
             )  # fmt: skip
             if misses:  # one encoder call per step at most, and only for states never seen
                 c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])
-        reward, terminated, truncated = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
-        goal_obs = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else None
-        ep = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n)
-        loads, ends = _settle(
-            self.episode, resetting, goal, b.step_count, self._visit, c.keys, c.rows, c.store,
-            self.checkpoint_emb, seq.first_checkpoint, seq.num_mazes, self._tau2, self.time_limit,
-            self._goal_pay, embedding, reward, terminated, truncated, self._load_envs, self._load_maze,
-            goal_obs if embedding else self._no_goal, *ep,
+        # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
+        out_f, out_i, out_b = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
+        goal_obs = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else self._no_goal
+        loads, self._num_ended = _settle(
+            self.episode, flags, b.step_count, self._visit, c.keys, c.rows, c.store, self.checkpoint_emb,
+            seq.first_checkpoint, seq.num_mazes, self._tau2, self.time_limit, self._goal_pay, embedding,
+            out_f, out_i, out_b, self._loads, goal_obs,
         )  # fmt: skip
         if loads:  # maze hand-overs and restarts, after `_visit` read the old mazes' frames
-            self._load(self._load_envs[:loads], self._load_maze[:loads])
-        return self._observation(goal_obs), reward, terminated, truncated, self._infos(ends, ep)
+            self._load(self._loads[0, :loads], self._loads[1, :loads])
+        obs = self._observation(goal_obs if embedding else None)
+        return obs, out_f[REWARD], out_b[OUT_TERMINATED], out_b[OUT_TRUNCATED], self._infos(out_i, out_f, out_b)
