@@ -86,14 +86,33 @@ def _state_key(maze, cells, door_pos, num_doors, agent, size, i):
     return (((maze * 64 + mask) * size + agent[i, AGENT_Y]) * size + agent[i, AGENT_X]) * 4 + agent[i, AGENT_DIR]
 
 
+@numba.njit(cache=True, inline="always")
+def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
+    """Queue `key` (with its frame) for the encoder unless the cache or the queue has it; the new count."""
+    if key == EMPTY or table[slot(table, key)] == key:
+        return misses
+    for j in range(misses):
+        if miss_keys[j] == key:
+            return misses
+    miss_keys[misses] = key
+    miss_frames[misses] = frame
+    return misses + 1
+
+
 @numba.njit(cache=True)
 def _visit(
     episode, flags, num_mazes, start_key, start_obs, grids, door_pos, num_doors, agent, table, visit, miss_keys,
     miss_frames,
 ):  # fmt: skip
     """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
-    its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames.
-    Returns how many."""
+    its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames
+    (room for 5 per env). Returns how many.
+
+    A new state brings its three turned twins along (same cell and doors, the other directions; the
+    key's last digit, the frame's agent cell): an agent turns often, and one encoder call of four
+    frames costs far less than the calls they would otherwise take (~0.7 ms each plus ~0.09 ms a frame
+    for the bench's encoder).
+    """
     cells, obs = grids[0], grids[1]
     size = cells.shape[1]
     misses = 0
@@ -102,20 +121,20 @@ def _visit(
         if flags[RESTART, i]:
             continue
         m = episode[i, MAZE]
-        visit[i, 0] = _state_key(m, cells, door_pos, num_doors, agent, size, i)
+        key = _state_key(m, cells, door_pos, num_doors, agent, size, i)
+        visit[i, 0] = key
         if flags[GOAL, i] and m + 1 < num_mazes:
             visit[i, 1] = start_key[m + 1]
-        for v in range(2):
-            key = visit[i, v]
-            if key == EMPTY or table[slot(table, key)] == key:
-                continue
-            known = False
-            for j in range(misses):
-                known |= miss_keys[j] == key
-            if not known:
-                miss_keys[misses] = key
-                miss_frames[misses] = obs[i] if v == 0 else start_obs[m + 1]
-                misses += 1
+            misses = _add_miss(table, visit[i, 1], start_obs[m + 1], miss_keys, miss_frames, misses)
+        before = misses
+        misses = _add_miss(table, key, obs[i], miss_keys, miss_frames, misses)
+        if misses > before:
+            x, y, d = agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR]
+            for turn in range(1, 4):
+                before = misses
+                misses = _add_miss(table, key - d + (d + turn) % 4, obs[i], miss_keys, miss_frames, misses)
+                if misses > before:
+                    miss_frames[misses - 1, x, y, 2] = (d + turn) % 4
     return misses
 
 
@@ -351,8 +370,8 @@ class MazeSequenceEnv(VectorEnv):
         self._start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
         # Per-step scratch of the kernels.
         self._visit = np.empty((n, 2), dtype=np.int64)
-        self._miss_keys = np.empty(2 * n, dtype=np.int64)
-        self._miss_frames = np.empty((2 * n, w, w, 3), dtype=np.uint8)
+        self._miss_keys = np.empty(5 * n, dtype=np.int64)
+        self._miss_frames = np.empty((5 * n, w, w, 3), dtype=np.uint8)
         self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
         self._no_reward = np.empty(n)  # minigrid's reward: the task has its own
         self._no_goal = np.empty((n, 1), np.float32)
