@@ -182,9 +182,11 @@ def test_encoder_runs_once_per_state(demo_dirs):
         )
         if t == 1499:
             half = enc.frames
-    # Never more frames encoded than distinct states seen (+ the checkpoints), and the
+    # Never more frames encoded than the distinct states seen and their turned twins (a new
+    # state is encoded with the other three directions of its cell), + the checkpoints; and the
     # second half of the run (same mazes, mostly known states) costs far less than the first.
-    assert enc.frames - after_checkpoints <= len(keys)
+    cells = {key[:4] for key in keys}
+    assert enc.frames - after_checkpoints <= 4 * len(cells)
     assert enc.frames - half < half - after_checkpoints
     assert enc.calls < 3000
 
