@@ -77,16 +77,6 @@ OUT_TERMINATED, OUT_TRUNCATED, OUT_ENDED = range(3)
 
 
 @numba.njit(cache=True, inline="always")
-def _state_key(maze, cells, door_pos, num_doors, agent, size, i):
-    """`cache.state_keys` of env i's state now (doors read from its cells)."""
-    mask = 0
-    for k in range(num_doors[i]):
-        if cells[i, door_pos[i, k, 0], door_pos[i, k, 1], 2] == DOOR_OPEN:
-            mask |= 1 << k
-    return (((maze * 64 + mask) * size + agent[i, AGENT_Y]) * size + agent[i, AGENT_X]) * 4 + agent[i, AGENT_DIR]
-
-
-@numba.njit(cache=True, inline="always")
 def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
     """Queue `key` (with its frame) for the encoder unless the cache or the queue has it; the new count."""
     if key == EMPTY or table[slot(table, key)] == key:
@@ -121,41 +111,26 @@ def _visit(
         if flags[RESTART, i]:
             continue
         m = episode[i, MAZE]
-        key = _state_key(m, cells, door_pos, num_doors, agent, size, i)
-        visit[i, 0] = key
         if flags[GOAL, i] and m + 1 < num_mazes:
             visit[i, 1] = start_key[m + 1]
             misses = _add_miss(table, visit[i, 1], start_obs[m + 1], miss_keys, miss_frames, misses)
-        before = misses
-        misses = _add_miss(table, key, obs[i], miss_keys, miss_frames, misses)
-        if misses > before:
-            x, y, d = agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR]
-            for turn in range(1, 4):
+        # `cache.state_keys` of the state now, doors read from the cells. Written out here, as is the
+        # cache probe: a helper taking arrays costs two reference count updates per array and call
+        # (~5 µs a step over 64 envs), inline or not; `_add_miss` only runs on the rare misses.
+        mask = 0
+        for k in range(num_doors[i]):
+            if cells[i, door_pos[i, k, 0], door_pos[i, k, 1], 2] == DOOR_OPEN:
+                mask |= 1 << k
+        x, y, d = agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR]
+        key = (((m * 64 + mask) * size + y) * size + x) * 4 + d
+        visit[i, 0] = key
+        if table[slot(table, key)] != key:  # a new state: queue it with its turned twins
+            for turn in range(4):
                 before = misses
                 misses = _add_miss(table, key - d + (d + turn) % 4, obs[i], miss_keys, miss_frames, misses)
                 if misses > before:
                     miss_frames[misses - 1, x, y, 2] = (d + turn) % 4
     return misses
-
-
-@numba.njit(cache=True, inline="always")
-def _pay(episode, i, key, table, rows, store, checkpoint_emb, num_checkpoints, tau2):
-    """Whether env i's state `key` is within tau of its next checkpoint; then move its pointer past it."""
-    p = episode[i, POINTER]
-    if key == EMPTY or p >= num_checkpoints:
-        return False
-    row = rows[slot(table, key)]
-    d2 = 0.0
-    for k in range(store.shape[1]):
-        diff = store[row, k] - checkpoint_emb[p, k]
-        d2 += diff * diff
-        if d2 >= tau2:  # far already: with the paper's tiny tau most tests stop at the first entries
-            return False
-    if d2 < tau2:
-        episode[i, LAST_PAID] = p
-        episode[i, POINTER] = p + 1
-        return True
-    return False
 
 
 @numba.njit(cache=True)
@@ -179,27 +154,39 @@ def _settle(
             k += 1
         else:
             progress = False
-            if embedding and _pay(episode, i, visit[i, 0], table, rows, store, checkpoint_emb, num_checkpoints, tau2):
-                r += 1.0
-                progress = True
-            if flags[GOAL, i]:  # the agent stepped onto its maze's goal
-                r += goal_pay
-                progress = True
-                episode[i, SOLVED] += 1
-                episode[i, SOLVED_STEPS] += step_count[i]
-                m = episode[i, MAZE] + 1
-                if m == num_mazes:
-                    term = True
-                else:
+            # v = 0: the state the agent stepped into; v = 1: on a goal, the next maze's start state
+            # (it follows the goal in the video). The pay test is written out, not a helper (see `_visit`).
+            for v in range(2):
+                if v == 1:
+                    if not flags[GOAL, i]:
+                        break
+                    r += goal_pay  # the agent stepped onto its maze's goal
+                    progress = True
+                    episode[i, SOLVED] += 1
+                    episode[i, SOLVED_STEPS] += step_count[i]
+                    m = episode[i, MAZE] + 1
+                    if m == num_mazes:
+                        term = True
+                        break
                     episode[i, MAZE] = m
                     loads[0, k], loads[1, k], loaded = i, m, True
                     k += 1
                     episode[i, POINTER] = max(episode[i, POINTER], first_checkpoint[m])
-                    # The next maze's start state is visited too (it follows the goal in the video).
-                    if embedding and _pay(
-                        episode, i, visit[i, 1], table, rows, store, checkpoint_emb, num_checkpoints, tau2
-                    ):
-                        r += 1.0
+                # Pay the next checkpoint if this state is within tau of it; the pointer moves past it.
+                p, key = episode[i, POINTER], visit[i, v]
+                if not embedding or key == EMPTY or p >= num_checkpoints:
+                    continue
+                row = rows[slot(table, key)]
+                d2 = 0.0
+                for c in range(store.shape[1]):
+                    diff = store[row, c] - checkpoint_emb[p, c]
+                    d2 += diff * diff
+                    if d2 >= tau2:  # far already: with the paper's tiny tau most tests stop at the first entries
+                        break
+                if d2 < tau2:
+                    episode[i, LAST_PAID], episode[i, POINTER] = p, p + 1
+                    r += 1.0
+                    progress = True
             episode[i, IDLE] = 0 if progress else episode[i, IDLE] + 1
             trunc = not term and episode[i, IDLE] >= time_limit
         done = term or trunc
@@ -450,7 +437,7 @@ class MazeSequenceEnv(VectorEnv):
                 self.episode, flags, seq.num_mazes, self._start_key, seq.start_obs, b.grids, b.door_pos,
                 b.num_doors, b.agent, c.keys, self._visit, self._miss_keys, self._miss_frames,
             )  # fmt: skip
-            if misses:  # one encoder call per step at most, and only for states never seen
+            if misses:  # one encoder call per step at most, only for states never seen (and their twins)
                 c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
         out_f, out_i, out_b = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
