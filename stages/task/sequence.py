@@ -349,6 +349,7 @@ class MazeSequenceEnv(VectorEnv):
         self.idle, self.solved, self.solved_steps = (self.episode[:, c] for c in (IDLE, SOLVED, SOLVED_STEPS))
         self._flags = np.zeros((3, n), dtype=np.bool_)  # rows GOAL, MINIGRID_TRUNCATED, RESTART
         self._autoreset = self._flags[RESTART]
+        self._minigrid_flags = self._flags[:2]  # as `MazeBatch.step` fills them
         self._num_ended = 0  # episodes that ended on the last step
         self._all = np.ones(n, dtype=np.bool_)
         # Each maze's start state as `MazeBatch.load` takes it, and as the cache keys it.
@@ -431,7 +432,7 @@ class MazeSequenceEnv(VectorEnv):
         # The maze dynamics into flags[GOAL] (and the unused truncation); envs restarting their episode
         # stand still (their action is ignored). The kernel sets ended flags in its `ended` argument:
         # a copy, so that flags[RESTART] stays the mask.
-        b.step(actions, self._autoreset.copy(), self._no_reward, flags[:2])
+        b.step(actions, self._autoreset.copy(), self._no_reward, self._minigrid_flags)
         if embedding:
             misses = _visit(
                 self.episode, flags, seq.num_mazes, self._start_key, seq.start_obs, b.grids, b.door_pos,

@@ -156,16 +156,23 @@ def _load_mazes(cells, obs, agent, step_count, door_pos, num_doors, envs, which,
     start_obs uint8[K, W, W, 3]: each maze's start state, agent drawn in;
     start int64[K, 3]: the agent's (x, y, direction) there; doors int64[K, MAX_DOORS, 2].
     """
+    # Flat rows and a plain loop: numba's `obs[i] = start_obs[m]` (a generic strided copy with an
+    # overlap check) or nested loops take ~1.5 µs per maze, this ~0.2; the sequence task loads
+    # ~0.6 mazes a step.
+    size = obs.shape[1] * obs.shape[2] * obs.shape[3]
+    flat_obs, flat_cells = obs.reshape(obs.shape[0], size), cells.reshape(cells.shape[0], size)
+    flat_start = start_obs.reshape(start_obs.shape[0], size)
     for j in range(envs.shape[0]):
         i, m = envs[j], which[j]
         x, y = start[m, 0], start[m, 1]
-        obs[i] = start_obs[m]
-        cells[i] = start_obs[m]
+        for q in range(size):
+            flat_obs[i, q] = flat_cells[i, q] = flat_start[m, q]
         cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
         agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, start[m, 2]
         step_count[i] = 0
         num_doors[i] = n_doors[m]
-        door_pos[i] = doors[m]
+        for k in range(doors.shape[1]):
+            door_pos[i, k, 0], door_pos[i, k, 1] = doors[m, k, 0], doors[m, k, 1]
 
 
 @numba.njit(cache=True)
