@@ -57,11 +57,12 @@ tdc:
   eval_batch_size: 2048
   seed: 0
 vae:
-  epochs: 4
+  epochs: 10
   epoch_size: 25000     # frames per epoch; 0 = all train frames
   val_size: 20000       # frames of the first 20k val pairs; 0 = all
   batch_size: 128
-  lr: 1.0e-4
+  lr: 1.0e-3            # the paper gives none for its VAE; at 1e-4 this budget leaves it far from converged
+  kl_warmup_epochs: 3   # KL weight 1/4, 2/4, 3/4, then 1: without it the latent ignores the agent
   patience: 10          # early stopping on the validation negative ELBO
   channels: 64
   latent_dim: 32        # the paper's

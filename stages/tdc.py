@@ -50,6 +50,9 @@ class PairTask:
         self.train_size = len(data.pairs["train"])
         self.eval_batch_size = eval_batch_size
 
+    def begin_epoch(self, epoch):
+        pass  # no schedule
+
     def train_loss(self, model, idx, generator):
         a, b, y = (x[idx] for x in self.splits["train"])
         logits = model(self.obs[a], self.obs[b]).float()

@@ -2,7 +2,8 @@
 
 The encoder is the TDC's trunk with a 2·32-d head (latent mean and
 log-variance); the decoder reconstructs the categorical grid, scored by a
-cross-entropy per cell and channel; the loss is the negative ELBO. The latent
+cross-entropy per cell and channel; the loss is the negative ELBO, its KL term
+warmed up over the first `kl_warmup_epochs` epochs (see `kl_weight`). The latent
 mean is the VAE embedding. Samples are the frames the pairs of each split touch
 (with `pairs.split: maze`, test frames come from mazes never trained on).
 
@@ -44,24 +45,42 @@ def cell_hits(logits: list[torch.Tensor], obs: torch.Tensor) -> tuple[torch.Tens
     return right.all(-1).float().mean((1, 2)), right.float().mean((1, 2)).sum(0), agent_right
 
 
+def kl_weight(epoch: int, warmup_epochs: int) -> float:
+    """Weight of the KL term in training epoch `epoch` (1-based): (e / (n + 1)) up to 1.
+
+    KL warm-up: with the full weight from the first step the posterior collapses
+    onto the maze's layout and the decoder never learns the one-cell agent
+    (8×8 ×1k, 12 epochs: −ELBO 24.7 and the agent in no frame without warm-up,
+    22.2 and the agent in 11 % of test frames with 4 warm-up epochs). Only
+    training sees the weight: validation, early stopping and the test score
+    the true ELBO, and the `train_loss` curve is the weighted loss.
+    """
+    return min(1.0, epoch / (warmup_epochs + 1))
+
+
 class FrameTask:
     """Reconstruct single frames; samples are the frames of each split."""
 
     name, unit = "vae", "frame"
 
-    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int):
+    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int, kl_warmup_epochs: int = 0):
         dev = runtime.device
         self.obs = torch.from_numpy(np.ascontiguousarray(data.frames.obs)).to(dev)
         self.splits = {s: torch.from_numpy(data.split_frames(s)).to(dev) for s in data.pairs}
         self.train_size = len(self.splits["train"])
         self.eval_batch_size = eval_batch_size
         self.device = dev
+        self.kl_warmup_epochs = kl_warmup_epochs
+        self.kl_weight = 1.0
+
+    def begin_epoch(self, epoch):
+        self.kl_weight = kl_weight(epoch, self.kl_warmup_epochs)
 
     def train_loss(self, model, idx, generator):
         x = self.obs[self.splits["train"][idx]]
         logits, mean, log_var = model(x, generator)
-        loss, _, _ = vae_loss(logits, x, mean, log_var)
-        return loss, cell_hits(logits, x)[0].sum()
+        _, recon, kl = vae_loss(logits, x, mean, log_var)
+        return recon + self.kl_weight * kl, cell_hits(logits, x)[0].sum()
 
     def evaluate(self, model, split: str) -> dict:
         """Negative ELBO (one posterior sample, fixed seed), its parts, and accuracy of the mean's decoding."""
@@ -130,7 +149,7 @@ def run_vae(
     )
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
-    task = FrameTask(data, runtime, params.eval_batch_size)
+    task = FrameTask(data, runtime, params.eval_batch_size, params.kl_warmup_epochs)
     skip = ("eval_batch_size", "threads", "epochs", "patience")  # a resumed run may get a longer budget
     train_params = {k: v for k, v in asdict(params).items() if k not in skip}
     key = fingerprint(train_params, cfg.to_dict(), data.digest(), runtime.describe()["precision"])
@@ -161,6 +180,11 @@ def run_vae(
         "train_frames_seen": state.samples,
         "network": cfg.to_dict(),
         "differences_from_public_code": ["the public code has no VAE; trunk as the TDC's"] + PAPER_CODE_DIFFERENCES[:2],
+        "choices_the_paper_leaves_open": [
+            "decoder: Linear to C/2 x W x W, two conv-BN-ReLU blocks, 1x1 conv (networks.VAE explains why)",
+            f"Adam lr {params.lr} (the paper gives the TDC's, 1e-4, not the VAE's)",
+            f"KL weight warmed up over {params.kl_warmup_epochs} epochs; scores are the true ELBO",
+        ],
         "timing": {
             "train_seconds": round(state.seconds, 1),
             "frames_per_second": round(state.samples / max(state.seconds, 1e-9), 1),

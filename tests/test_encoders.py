@@ -14,7 +14,7 @@ from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams, VaeParams
 from stages.records import read_frames
 from stages.tdc import run_tdc
-from stages.vae import run_vae
+from stages.vae import kl_weight, run_vae
 
 torch.set_num_threads(1)  # tiny networks: threads only contend on a shared machine
 
@@ -81,6 +81,25 @@ def test_fast_embedding_equals_lookup():
     fast(obs).square().sum().backward()
     for a, b in zip(slow.parameters(), fast.parameters()):
         assert torch.allclose(a.grad, b.grad, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["tdc", "vae"])
+def test_fast_network_equals_plain(kind):
+    """The fast runtime's kernels (folded embedding + first conv, dense convs) compute the
+    plain network's function and gradients from the same weights."""
+    cfg = NetConfig(kind, 8, channels=8, embedding_dim=4)
+    torch.manual_seed(0)
+    plain = build_network(cfg, fast=False)
+    fast = build_network(cfg, fast=True)
+    fast.load_state_dict(plain.state_dict())
+    obs = torch.from_numpy(random_obs(6, 8))
+    y1, y2 = plain.embed(obs), fast.embed(obs)
+    assert torch.allclose(y1, y2, atol=1e-5)
+    (y1 * y1.detach()).sum().backward()
+    (y2 * y1.detach()).sum().backward()
+    for (name, a), b in zip(plain.named_parameters(), fast.parameters()):
+        if a.grad is not None:
+            assert torch.allclose(a.grad, b.grad, atol=1e-4), name
 
 
 @pytest.mark.parametrize("h, stride", [(2, 1), (4, 1), (4, 2), (8, 1)])
@@ -202,6 +221,11 @@ def test_vae_stage(videos, tmp_path):
     assert curves[0].split("\t") == ["epoch", "train_loss", "train_acc", "val_loss", "val_acc"]
     z = embed(out, read_frames(frames).obs)
     assert z.shape[1] == 4 and np.isfinite(z).all()
+
+
+def test_kl_warmup():
+    assert [kl_weight(e, 3) for e in range(1, 7)] == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    assert kl_weight(1, 0) == 1.0  # no warm-up: the plain ELBO from the start
 
 
 def test_vae_resume_matches(videos, tmp_path):

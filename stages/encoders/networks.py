@@ -84,15 +84,20 @@ class CellEmbedding(nn.Module):
     def out_channels(self) -> int:
         return EMBED_DIM * len(VOCAB)
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def weight(self) -> torch.Tensor:
+        """float[21, 24]: the three tables as one block-diagonal matrix."""
+        return torch.block_diag(*(t.weight for t in self.tables))
+
+    def multi_hot(self, obs: torch.Tensor) -> torch.Tensor:
+        """float[N, 21, W, W] (channels-last memory): three ones per cell, one per channel's value."""
         x = obs.long()
+        hot = self.offsets.new_zeros(*x.shape[:-1], sum(VOCAB), dtype=torch.float32)
+        return hot.scatter_(-1, x + self.offsets, 1.0).permute(0, 3, 1, 2)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if self.fast:
-            weight = torch.block_diag(*(t.weight for t in self.tables))  # [21, 24]
-            multi_hot = weight.new_zeros(*x.shape[:-1], sum(VOCAB))  # [N, W, W, 21], three ones per cell
-            out = multi_hot.scatter_(-1, x + self.offsets, 1.0) @ weight
-        else:
-            out = torch.cat([t(x[..., i]) for i, t in enumerate(self.tables)], dim=-1)
-        return out.permute(0, 3, 1, 2)  # NHWC memory viewed as NCHW = channels-last
+            return (self.multi_hot(obs).permute(0, 2, 3, 1) @ self.weight()).permute(0, 3, 1, 2)
+        return torch.cat([t(obs.long()[..., i]) for i, t in enumerate(self.tables)], dim=-1).permute(0, 3, 1, 2)
 
 
 #: Grids of at most this many cells are convolved as one dense matmul (see Conv3x3).
@@ -188,7 +193,17 @@ class Trunk(nn.Module):
         self.fc = nn.Linear(c * (cfg.grid_size // 4) ** 2, out)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.fc(self.convs(self.embed(obs)).flatten(1))
+        if not self.embed.fast:
+            return self.fc(self.convs(self.embed(obs)).flatten(1))
+        # Embedding then the first conv are two linear maps: one conv of the multi-hot cells
+        # with the composed weight is the same function of the same parameters (zero padding
+        # included: an all-zero multi-hot embeds to zero), and it needs no input gradient,
+        # since the multi-hot is data: the largest-grid backward of the trunk is skipped.
+        first = self.convs[0][0]
+        weight = torch.einsum("ocyx,vc->ovyx", first.weight, self.embed.weight())  # [C/2, 21, 3, 3]
+        h = F.conv2d(self.embed.multi_hot(obs), weight, padding=1, stride=first.stride)
+        h = self.convs[0][1:](h)  # its batch norm and ReLU
+        return self.fc(self.convs[1:](h).flatten(1))
 
 
 class TDC(nn.Module):
@@ -212,25 +227,28 @@ class TDC(nn.Module):
 class VAE(nn.Module):
     """Variational autoencoder over single frames; the latent mean is its embedding.
 
-    The decoder mirrors the trunk: Linear → C × W/4 × W/4, three residual blocks,
-    two ×2 upsampling conv blocks, and a 1×1 conv to logits for every cell and
-    channel (11 + 6 + 4 classes), so reconstruction is a categorical
-    cross-entropy per cell and channel.
+    Encoder: the trunk, to 2·d (latent mean and log-variance). Decoder: Linear →
+    C/2 × W × W, two conv–BN–ReLU blocks at full resolution, and a 1×1 conv to
+    logits for every cell and channel (11 + 6 + 4 classes), so reconstruction is
+    a categorical cross-entropy per cell and channel.
+
+    Why not a mirror of the trunk (upsampling from W/4): nearest-upsampled
+    features are constant over 4×4 blocks, and such a decoder never learned to
+    place the one-cell agent, goal or doors (8×8 ×1k: agent decoded in 0 % of
+    test frames, even as a plain autoencoder 2 %; this decoder: 22 % as an
+    autoencoder, at fewer multiply-adds). The paper does not describe its decoder.
     """
 
     def __init__(self, cfg: NetConfig, fast: bool = True):
         super().__init__()
         self.cfg = cfg
-        c, self.side = cfg.channels, cfg.grid_size // 4
+        self.hidden = cfg.channels // 2
         self.encoder = Trunk(cfg, 2 * cfg.embedding_dim, fast)
-        self.fc = nn.Linear(cfg.embedding_dim, c * self.side**2)
+        self.fc = nn.Linear(cfg.embedding_dim, self.hidden * cfg.grid_size**2)
         self.decoder = nn.Sequential(
-            *(ResidualBlock(c, fast) for _ in range(cfg.residual_blocks)),
-            nn.Upsample(scale_factor=2),
-            conv_block(c, c, None, fast),
-            nn.Upsample(scale_factor=2),
-            conv_block(c, c // 2, None, fast),
-            nn.Conv2d(c // 2, sum(VOCAB), 1),
+            conv_block(self.hidden, self.hidden, None, fast),
+            conv_block(self.hidden, self.hidden, None, fast),
+            nn.Conv2d(self.hidden, sum(VOCAB), 1),
         )
 
     def posterior(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -242,7 +260,8 @@ class VAE(nn.Module):
 
     def decode(self, z: torch.Tensor) -> list[torch.Tensor]:
         """Latents [N, d] → per-channel logits, [N, vocab_c, W, W] for each channel c."""
-        h = self.fc(z).view(len(z), self.cfg.channels, self.side, self.side)
+        w = self.cfg.grid_size
+        h = self.fc(z).view(len(z), w, w, self.hidden).permute(0, 3, 1, 2)  # channels-last, like the trunk
         return list(self.decoder(h).split(VOCAB, dim=1))
 
     def forward(self, obs: torch.Tensor, generator: torch.Generator | None = None):

@@ -108,6 +108,10 @@ class Task(Protocol):
     unit: str  # what one sample is, for the progress bar ("pair", "frame")
     train_size: int
 
+    def begin_epoch(self, epoch: int) -> None:
+        """Called before training epoch `epoch` (1-based): for schedules that depend on it."""
+        ...
+
     def train_loss(
         self, model: torch.nn.Module, idx: torch.Tensor, generator: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -213,6 +217,7 @@ def fit(
         order = torch.from_numpy(epoch_order(params.seed, epoch, task.train_size, params.epoch_size))
         order = order.to(runtime.device)
         generator = torch.Generator(runtime.device).manual_seed(params.seed * 100_003 + epoch)
+        task.begin_epoch(epoch)
         train = train_epoch(model, task, optimizer, runtime, order, params.batch_size, generator, epoch, progress)
         model.eval()
         with torch.inference_mode(), runtime.autocast():
