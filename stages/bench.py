@@ -67,10 +67,12 @@ def bench_pairs(repeats: int, dataset_name: str = "maze16_10k") -> None:
     )
 
 
-def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
-    """Env steps (all envs counted) per second over `actions` [T, N], after a reset."""
-    env.reset(seed=seed)
+def _steps_per_second(env, actions: np.ndarray, seed: int, time_reset: bool = False) -> float:
+    """Env steps (all envs counted) per second over `actions` [T, N], after a reset (timed too if asked)."""
     t = time.perf_counter()
+    env.reset(seed=seed)
+    if not time_reset:
+        t = time.perf_counter()
     for a in actions:
         env.step(a)
     return actions.size / (time.perf_counter() - t)
@@ -136,13 +138,19 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
             env = make()
             env.reset(seed=seed)  # built and warmed outside the timing (numba compiles or loads its cache)
             env.step(np.zeros(n, dtype=np.int64))
-            rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r))
-            if label.startswith("sequence"):
-                encoded.append(env.cache.frames_encoded)
+            task = label.startswith("sequence")
+            if task:
+                # The task's cache fills as it plays (its first reset encodes maze 0's start room):
+                # time a fresh one, reset included, with its kernels already compiled by the one above.
+                env = make()
+                before = env.cache.frames_encoded
+            rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r, task))
+            if task:
+                encoded.append(env.cache.frames_encoded - before)
                 # Training runs millions of steps on one env, whose cache then holds the states
                 # random play visits: time again on it (the encoder cost above does not recur).
-                warm.append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r))
-                encoded_warm.append(env.cache.frames_encoded - encoded[-1])
+                warm.append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r, True))
+                encoded_warm.append(env.cache.frames_encoded - before - encoded[-1])
     ref = statistics.median(rates["reference sync, 64 envs"])
     print(f"env benchmark, 16x16 mazes (reset seed {seed}: the same first 64 mazes), random actions, {repeats} repeats")
     for label, xs in rates.items():

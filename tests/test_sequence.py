@@ -8,6 +8,8 @@ from stages.demos import run_demos
 from stages.expert import MazeSolver
 from stages.records import read_frames, read_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
+from stages.task.cache import EMPTY, _lookup, state_keys
+from stages.task.sequence import TABLE_BATCH, start_room_states
 from stages.world.maze import generate_layout
 
 
@@ -163,32 +165,55 @@ def test_leaving_a_maze_skips_its_missed_checkpoints(demo_dirs, size):
 def test_encoder_runs_once_per_state(demo_dirs):
     seq, env = make(demo_dirs, 16, every=4, n=8)
     enc = env.cache.encoder
-    env.reset()
     after_checkpoints = enc.frames
     assert after_checkpoints == seq.num_checkpoints
+    calls = enc.calls
+    env.reset()
+    # The reset tabulates maze 0's start room: each of its states not a checkpoint's, in few calls.
+    room, _ = start_room_states(seq, 0)
+    new = len(set(room.tolist()) - set(seq.checkpoint_key.tolist()))
+    assert enc.frames - after_checkpoints == new
+    assert enc.calls - calls == -(-new // TABLE_BATCH)
     rng = np.random.default_rng(0)
-    keys = set()
+    seen, entered = set(), {0}
     for t in range(3000):
         env.step(rng.choice([0, 1, 2, 2, 5], size=8))
         b = env.batch
-        keys.update(
-            zip(
-                env.maze.tolist(),
-                b.door_masks().tolist(),
-                b.pos[:, 0].tolist(),
-                b.pos[:, 1].tolist(),
-                b.direction.tolist(),
-            )
-        )
+        entered.update(env.maze.tolist())
+        seen.update(state_keys(env.maze, b.door_masks(), b.pos, b.direction, 16).tolist())
         if t == 1499:
             half = enc.frames
-    # Never more frames encoded than the distinct states seen and their turned twins (a new
-    # state is encoded with the other three directions of its cell), + the checkpoints; and the
-    # second half of the run (same mazes, mostly known states) costs far less than the first.
-    cells = {key[:4] for key in keys}
-    assert enc.frames - after_checkpoints <= 4 * len(cells)
+    # Only states seen, their turned twins (a new state is encoded with the other three
+    # directions of its cell) and the start rooms of mazes entered are ever encoded, each once;
+    # the second half of the run (same mazes, mostly known states) costs far less than the first.
+    twins = {key - key % 4 + d for key in seen for d in range(4)}
+    rooms = {key for m in entered for key in start_room_states(seq, m)[0].tolist()}
+    cached = set(env.cache.keys[env.cache.keys != EMPTY].tolist())
+    assert cached <= twins | rooms | set(seq.checkpoint_key.tolist()) | set(env._start_key.tolist())
+    assert enc.frames - after_checkpoints == len(cached) - len(set(seq.checkpoint_key.tolist()))
     assert enc.frames - half < half - after_checkpoints
     assert enc.calls < 3000
+
+
+def test_start_room_frames_are_what_the_env_shows(demo_dirs):
+    """A tabulated state's frame is the observation there: its embedding is the encoder's of that observation."""
+    seq, env = make(demo_dirs, 16, every=4, n=4)
+    obs, _ = env.reset()
+    rng = np.random.default_rng(1)
+    room = set(start_room_states(seq, 0)[0].tolist())
+    checked = 0
+    for _ in range(300):
+        obs, *_ = env.step(rng.choice([0, 1, 2, 2], size=4))
+        b = env.batch
+        keys = state_keys(env.maze.copy(), b.door_masks(), b.pos.copy(), b.direction.copy(), 16)
+        rows = np.empty(4, dtype=np.int64)
+        _lookup(env.cache.keys, env.cache.rows, keys, rows)
+        for i in np.flatnonzero(np.isin(keys, list(room)) & ~np.isin(keys, seq.checkpoint_key)):
+            np.testing.assert_allclose(
+                env.cache.store[rows[i]], env.cache.encoder(obs["grid"][i : i + 1])[0], atol=1e-5
+            )
+            checked += 1
+    assert checked > 50
 
 
 def test_vector_envs_are_independent(demo_dirs):

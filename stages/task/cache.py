@@ -94,6 +94,12 @@ class EmbeddingCache:
         self._grow(self.size)
         _insert(self.keys, self.rows, keys, rows)
 
+    def missing(self, keys: np.ndarray) -> np.ndarray:
+        """bool[N]: which of `keys` the cache lacks."""
+        out = np.empty(len(keys), dtype=np.int64)
+        _lookup(self.keys, self.rows, np.ascontiguousarray(keys, dtype=np.int64), out)
+        return out == EMPTY
+
     def add(self, keys: np.ndarray, emb: np.ndarray) -> None:
         """Store known embeddings of states (the first one of a repeated key wins)."""
         keys, first = np.unique(np.asarray(keys, dtype=np.int64), return_index=True)

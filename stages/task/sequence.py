@@ -24,7 +24,14 @@ progress: no checkpoint paid and no goal reached (for sparse: no goal reached).
 
 Observation: Dict(grid = uint8[W, W, 3] minigrid full-grid encoding,
 goal = float32[d] the next checkpoint's embedding, zeros once none is left);
-`sparse` has `grid` only. φ runs once per distinct state (`cache.py`).
+`sparse` has `grid` only. φ runs once per distinct state (`cache.py`), in few
+calls: the first time an agent enters a maze, every state of its start room
+(doors closed, the agent anywhere it can walk, any direction) is encoded at
+once, in batches of `TABLE_BATCH`; later a new state is encoded with its three
+turned twins. An encoder call has a fixed cost (~0.7 ms for the bench's
+encoder, next to ~0.09 ms a frame), and a learning agent starts near random:
+the bench's random agents visit most of the start room in the first few
+hundred steps (~120 of its cells, in ~110 calls without the table).
 
 info (gymnasium vector style, a `_key` mask beside each key):
     every step   maze (index in the video), checkpoint (last checkpoint paid, −1 none),
@@ -47,10 +54,23 @@ from gymnasium.vector.utils import batch_space
 from stages.records import read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
 from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, MazeBatch, as_actions
-from stages.world.maze import DOOR_OPEN, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, read_pose
+from stages.world.maze import (
+    COLOR_RED,
+    DIR_TO_VEC,
+    DOOR_OPEN,
+    MAX_DOORS,
+    OBJ_AGENT,
+    OBJ_DOOR,
+    OBJ_EMPTY,
+    OBJ_GOAL,
+    read_pose,
+)
 
 REWARDS = ("sparse", "embedding")
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
+#: Frames per encoder call when a start room is tabulated: the bench's conv encoder costs ~0.1 ms
+#: a frame in batches of 64, ~0.17 in batches of 1024 (its activations outgrow the caches).
+TABLE_BATCH = 64
 
 
 # ---------------------------------------------------------------- numba kernels
@@ -205,6 +225,36 @@ def _settle(
         out_i[INFO_MAZE, i], out_i[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
         out_i[INFO_MAZE_STEPS, i] = 0 if loaded else step_count[i]  # a loaded maze starts at step 0
     return k, ends
+
+
+def start_room_states(seq: MazeSequence, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(keys int64[S], frames uint8[S, W, W, 3]) of every state of maze m with its doors closed.
+
+    The cells the agent can walk to from its start with every door shut (floor
+    and the goal: minigrid's forward rule, closed doors blocking), in all four
+    directions; each frame is what the env shows there (the start frame, its
+    agent moved).
+    """
+    floor = seq.start_obs[m].copy()
+    (sx, sy), w = seq.start_pos[m], seq.size
+    floor[sx, sy] = (OBJ_EMPTY, 0, 0)
+    walkable = (floor[..., 0] == OBJ_EMPTY) | (floor[..., 0] == OBJ_GOAL)
+    seen, todo = {(int(sx), int(sy))}, [(int(sx), int(sy))]
+    while todo:  # flood fill, a room has at most W² cells
+        x, y = todo.pop()
+        for dx, dy in DIR_TO_VEC.tolist():
+            nxt = (x + dx, y + dy)
+            if 0 <= nxt[0] < w and 0 <= nxt[1] < w and walkable[nxt] and nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    cells = np.repeat(np.array(sorted(seen), dtype=np.int64), 4, axis=0)
+    direction = np.tile(np.arange(4, dtype=np.int64), len(seen))
+    frames = np.repeat(floor[None], len(cells), axis=0)
+    frames[np.arange(len(cells)), cells[:, 0], cells[:, 1]] = np.stack(
+        [np.full(len(cells), OBJ_AGENT), np.full(len(cells), COLOR_RED), direction], axis=1
+    )
+    keys = state_keys(np.full(len(cells), m), np.zeros(len(cells), np.int64), cells, direction, w)
+    return keys, frames
 
 
 @dataclass(frozen=True)
@@ -363,6 +413,7 @@ class MazeSequenceEnv(VectorEnv):
         self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
         self._no_reward = np.empty(n)  # minigrid's reward: the task has its own
         self._no_goal = np.empty((n, 1), np.float32)
+        self._tabulated = np.zeros(sequence.num_mazes, dtype=np.bool_)  # start rooms encoded
         self._tau2 = self.tau * self.tau
         self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
         if reward != "embedding":  # the kernels take arrays of the right types either way
@@ -385,6 +436,19 @@ class MazeSequenceEnv(VectorEnv):
     def _load(self, envs: np.ndarray, mazes: np.ndarray) -> None:
         s = self.seq
         self.batch.load(envs, mazes, s.start_obs, self._start, s.door_pos, s.num_doors)
+
+    def _tabulate(self, mazes: np.ndarray) -> None:
+        """Encode the start rooms of the mazes not tabulated yet (`start_room_states`), in a few calls."""
+        if self.reward_kind != "embedding":
+            return
+        todo = mazes[~self._tabulated[mazes]]
+        for m in np.unique(todo).tolist() if len(todo) else ():
+            self._tabulated[m] = True
+            keys, frames = start_room_states(self.seq, m)
+            new = self.cache.missing(keys)
+            keys, frames = keys[new], frames[new]
+            for s in range(0, len(keys), TABLE_BATCH):
+                self.cache.insert_new(keys[s : s + TABLE_BATCH], frames[s : s + TABLE_BATCH])
 
     def _infos(self, out_i: np.ndarray | None = None, out_f=None, out_b=None) -> dict[str, Any]:
         """The step's info dict from `_settle`'s outputs (None: after a reset, from the state)."""
@@ -418,6 +482,7 @@ class MazeSequenceEnv(VectorEnv):
                 raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
         envs = np.flatnonzero(mask)
         self._load(envs, np.zeros(len(envs), dtype=np.int64))
+        self._tabulate(np.zeros(1, dtype=np.int64))
         self.episode[envs] = 0
         self.last_paid[envs] = -1
         self._autoreset[envs] = False
@@ -450,5 +515,6 @@ class MazeSequenceEnv(VectorEnv):
         )  # fmt: skip
         if loads:  # maze hand-overs and restarts, after `_visit` read the old mazes' frames
             self._load(self._loads[0, :loads], self._loads[1, :loads])
+            self._tabulate(self._loads[1, :loads])
         obs = self._observation(goal_obs if embedding else None)
         return obs, out_f[REWARD], out_b[OUT_TERMINATED], out_b[OUT_TRUNCATED], self._infos(out_i, out_f, out_b)
