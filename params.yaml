@@ -53,7 +53,7 @@ tdc:
   downsample: maxpool   # or stride (the paper: both perform alike)
   device: auto          # CUDA when present
   precision: auto       # bf16 autocast on CPUs with bf16 units (avx512_bf16 / AMX) and on CUDA
-  threads: 0            # torch CPU threads; 0 = one per core
+  threads: 0            # torch CPU threads; 0 = one per core, but one for 8x8 grids (faster there)
   eval_batch_size: 2048
   seed: 0
 vae:

@@ -159,7 +159,7 @@ class EncoderParams:
     precision: str = spec(
         "auto", choices=("auto", "fp32", "bf16"), help="auto: bf16 autocast where the hardware has bf16 units"
     )
-    threads: int = spec(0, lo=0, hi=512, help="torch CPU threads; 0 = one per core")
+    threads: int = spec(0, lo=0, hi=512, help="torch CPU threads; 0 = auto: one per core, one for 8x8 grids")
     val_size: int = spec(
         0, lo=0, hi=100_000_000, help="val pairs scored after each epoch (their first rows); 0 = all (the paper)"
     )

@@ -117,7 +117,7 @@ def run_tdc(
     top = max(int(p.bucket.max()) for p in data.pairs.values())
     if top >= len(buckets):
         raise ValueError(f"{pairs_dir}: pairs hold bucket {top}, but pairs.buckets lists {len(buckets)} buckets")
-    runtime = resolve_runtime(params)
+    runtime = resolve_runtime(params, dataset.grid_size)
     cfg = NetConfig(
         kind="tdc",
         grid_size=dataset.grid_size,

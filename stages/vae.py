@@ -139,7 +139,7 @@ def run_vae(
     """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
     out_path, report_dir = Path(out_path), Path(report_dir)
     data = load_encoder_data(frames_path, pairs_dir, dataset.grid_size).limit_val(params.val_size)
-    runtime = resolve_runtime(params)
+    runtime = resolve_runtime(params, dataset.grid_size)
     cfg = NetConfig(
         kind="vae",
         grid_size=dataset.grid_size,

@@ -1,6 +1,7 @@
 """The encoders on tiny params: networks, training, encoder files, the tdc and vae stages, bad input."""
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import torch
 from stages.demos import run_demos
 from stages.encoders import EncoderFileError, embed, load_encoder, save_encoder
 from stages.encoders.networks import VOCAB, CellEmbedding, Conv3x3, NetConfig, build_network, vae_loss
-from stages.encoders.train import resolve_runtime
+from stages.encoders.train import cpu_threads, resolve_runtime
 from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams, VaeParams
 from stages.records import read_frames
@@ -307,9 +308,15 @@ def test_frames_of_another_grid_size(videos, tmp_path):
 
 
 def test_runtime_plain_and_auto():
-    plain = resolve_runtime(TDC, plain=True)
+    plain = resolve_runtime(TDC, 8, plain=True)
     assert not plain.bf16 and not plain.fast_embedding and plain.device.type in ("cpu", "cuda")
-    assert resolve_runtime(dataclasses.replace(TDC, precision="fp32")).bf16 is False
+    assert resolve_runtime(dataclasses.replace(TDC, precision="fp32"), 8).bf16 is False
+
+
+def test_cpu_threads():
+    assert cpu_threads(3, 8) == 3 and cpu_threads(3, 16) == 3  # asked for: given
+    assert cpu_threads(0, 8) == 1  # auto: 8x8 ops are too small to split
+    assert cpu_threads(0, 16) == (os.cpu_count() or 1)
 
 
 def test_val_size_keeps_the_first_val_pairs(videos):

@@ -4,9 +4,11 @@ Training pairs/s of the TDC at the paper's size (batch 128, 64 channels, 256-d)
 on 8×8 and 16×16 videos, through the stage's own loop, in two runtimes built
 in the same process from the same initial weights:
 
-    plain      fp32, NCHW, `nn.Embedding` lookups, foreach Adam (an eager PyTorch loop)
+    plain      fp32, NCHW, `nn.Embedding` lookups, foreach Adam, torch's default
+               threads (one per core): an eager PyTorch loop
     optimized  the stage's runtime: bf16 autocast where the CPU has bf16 units,
-               channels-last, embeddings as one matmul, fused Adam
+               channels-last, the embedding folded into the first conv, tiny-grid
+               convs as matmuls, fused Adam, its thread choice (`cpu_threads`)
 
 Repeats alternate between the two (the machine is shared and noisy); medians
 are printed. With `--accuracy-steps N` both are then trained N more steps on
@@ -48,7 +50,7 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int, s
         cfg = NetConfig("tdc", w, channels=params.channels, embedding_dim=params.embedding_dim)
         runs = {}
         for mode in ("plain", "optimized"):
-            runtime = resolve_runtime(params, plain=mode == "plain")
+            runtime = resolve_runtime(params, w, plain=mode == "plain")
             torch.manual_seed(0)  # the same initial weights in both
             model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
             kw = {"fused": True} if runtime.fused_adam else {"foreach": True}

@@ -79,12 +79,30 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def resolve_runtime(params: EncoderParams, plain: bool = False) -> Runtime:
-    """The runtime `params` ask for; `plain=True`: fp32, eager defaults (the baseline)."""
+#: Grids below this side train on one CPU thread when `threads` is 0 (auto).
+SMALL_GRID = 16
+
+
+def cpu_threads(requested: int, grid_size: int) -> int:
+    """Torch CPU threads: `requested`, or for 0 (auto) one per core, but one for small grids.
+
+    An 8×8 frame's convolutions are too small to split across cores: the
+    threads mostly wait for each other (measured, TDC on this 2-core CPU:
+    4 600 pairs/s on one thread against 3 600 on two; 16×16: 760 against 1 290).
+    More threads than cores oversubscribe the machine (DESIGN.md §7).
+    """
+    if requested:
+        return requested
+    return 1 if grid_size < SMALL_GRID else os.cpu_count() or 1
+
+
+def resolve_runtime(params: EncoderParams, grid_size: int, plain: bool = False) -> Runtime:
+    """The runtime `params` ask for on `grid_size` frames; `plain=True`: fp32, eager defaults
+    (the baseline; threads as torch's default, one per core, unless `params.threads` says)."""
     device = resolve_device(params.device)
     if device.type == "cpu":
-        # One thread per core; more oversubscribes the 2-core machine (DESIGN.md §7).
-        torch.set_num_threads(params.threads or os.cpu_count() or 1)
+        threads = (params.threads or os.cpu_count() or 1) if plain else cpu_threads(params.threads, grid_size)
+        torch.set_num_threads(threads)
     else:
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
         torch.backends.cudnn.benchmark = False
