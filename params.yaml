@@ -42,7 +42,7 @@ task:
 #   dvc exp run -S tdc.epochs=15 -S tdc.epoch_size=0 -S tdc.val_size=0 \
 #               -S vae.epochs=15 -S vae.epoch_size=0 -S vae.val_size=0
 tdc:
-  epochs: 5             # the paper: 15
+  epochs: 8             # the paper: 15
   epoch_size: 50000     # pairs per epoch; 0 = all train pairs (the paper: 500k)
   val_size: 20000       # val pairs scored per epoch; 0 = all (the paper: 100k). Test: always all.
   batch_size: 128       # the paper's
