@@ -57,7 +57,7 @@ tdc:
   eval_batch_size: 2048
   seed: 0
 vae:
-  epochs: 10
+  epochs: 15            # the paper's count (of smaller epochs); the agent needs it: 8x8 x1k decodes it in 1 % of frames after 10, 26 % after 20
   epoch_size: 25000     # frames per epoch; 0 = all train frames
   val_size: 20000       # frames of the first 20k val pairs; 0 = all
   batch_size: 128
