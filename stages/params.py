@@ -183,8 +183,8 @@ class VaeParams(EncoderParams):
     """Stage `vae`: the baseline encoder; its latent mean is the VAE embedding."""
 
     latent_dim: int = spec(32, lo=1, hi=65536, help="latent size (the paper: 32)")
-    # The paper gives no learning rate for its VAE; at the TDC's 1e-4 the default
-    # budget leaves it far from converged (8×8 ×1k: test −ELBO 76 vs 28 at 1e-3).
+    # The paper gives no learning rate for its VAE; at the TDC's 1e-4 it learns far
+    # slower (8×8 ×1k, 4 epochs: test −ELBO 76 vs 28 at 1e-3).
     lr: float = spec(1e-3, lo=1e-7, hi=1.0, help="Adam learning rate (the paper gives none for the VAE)")
     kl_warmup_epochs: int = spec(
         3, lo=0, hi=10_000, help="KL weight ramps 1/(n+1), 2/(n+1), ... to 1 over the first n epochs; 0 = none"
