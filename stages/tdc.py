@@ -25,11 +25,11 @@ import torch
 import torch.nn.functional as F
 
 from stages.atomic import write_json
-from stages.encoders.data import EncoderData, fingerprint, load_encoder_data
+from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
 from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, write_curves
-from stages.encoders.train import Runtime, fit, resolve_runtime
+from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
 from stages.pairs import PairSplit
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -129,11 +129,8 @@ def run_tdc(
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
     task = PairTask(data, runtime, params.eval_batch_size)
-    # Epochs and patience are left out: a resumed run may be given a longer budget.
-    skip = ("eval_batch_size", "threads", "epochs", "patience")
-    train_params = {k: v for k, v in asdict(params).items() if k not in skip}
-    key = fingerprint(train_params, cfg.to_dict(), buckets, data.digest(), runtime.describe()["precision"])
-    checkpoint = out_path.with_name(f".{out_path.stem}.ckpt")
+    key = run_fingerprint(params, runtime, cfg.to_dict(), buckets, data.digest())
+    checkpoint = checkpoint_path(out_path)
     state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
 
     with torch.inference_mode(), runtime.autocast():

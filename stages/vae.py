@@ -24,11 +24,11 @@ import numpy as np
 import torch
 
 from stages.atomic import atomic_path, write_json
-from stages.encoders.data import EncoderData, fingerprint, load_encoder_data
+from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
 from stages.encoders.report import write_curves
-from stages.encoders.train import Runtime, fit, resolve_runtime
+from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
 from stages.params import DatasetParams, VaeParams, load_params, stage_parser
 from stages.paths import DatasetPaths
 from stages.world.maze import OBJ_AGENT
@@ -150,10 +150,8 @@ def run_vae(
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
     task = FrameTask(data, runtime, params.eval_batch_size, params.kl_warmup_epochs)
-    skip = ("eval_batch_size", "threads", "epochs", "patience")  # a resumed run may get a longer budget
-    train_params = {k: v for k, v in asdict(params).items() if k not in skip}
-    key = fingerprint(train_params, cfg.to_dict(), data.digest(), runtime.describe()["precision"])
-    checkpoint = out_path.with_name(f".{out_path.stem}.ckpt")
+    key = run_fingerprint(params, runtime, cfg.to_dict(), data.digest())
+    checkpoint = checkpoint_path(out_path)
     state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
 
     with torch.inference_mode(), runtime.autocast():

@@ -15,7 +15,7 @@ import copy
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -24,6 +24,7 @@ import torch
 from tqdm import tqdm
 
 from stages.atomic import atomic_path
+from stages.encoders.data import fingerprint
 from stages.params import EncoderParams
 
 # ---------------------------------------------------------------- runtime
@@ -171,6 +172,22 @@ class FitState:
     seconds: float = 0.0  # training wall time so far (for the report; not part of the result)
     samples: int = 0
     resumed_from: int = 0
+
+
+#: Params a resumed run may change: the budget and how evaluation runs, not what the weights become.
+RESUMABLE_PARAMS = ("eval_batch_size", "threads", "epochs", "patience")
+
+
+def run_fingerprint(params: EncoderParams, runtime: Runtime, *parts) -> str:
+    """What a checkpoint must match to be resumed: the training params (but RESUMABLE_PARAMS),
+    `parts` (network config, data digest, ...) and the precision."""
+    train_params = {k: v for k, v in asdict(params).items() if k not in RESUMABLE_PARAMS}
+    return fingerprint(train_params, *parts, runtime.describe()["precision"])
+
+
+def checkpoint_path(out_path: Path) -> Path:
+    """Where the stage writing `out_path` keeps its per-epoch checkpoint: `.<stem>.ckpt` beside it."""
+    return out_path.with_name(f".{out_path.stem}.ckpt")
 
 
 def save_checkpoint(path: Path, fingerprint: str, model, optimizer, best_state, state: FitState) -> None:
