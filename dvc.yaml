@@ -43,7 +43,7 @@ stages:
     do:
       # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine spinning
       # threads starve each other (measured: 287 vs 1642 pairs/s with another job running).
-      cmd: OMP_WAIT_POLICY=PASSIVE python -m stages.tdc ${key}
+      cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.tdc ${key}
       deps:
         - stages/tdc.py
         - stages/encoders/networks.py
@@ -70,7 +70,7 @@ stages:
     do:
       # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine spinning
       # threads starve each other (measured: 287 vs 1642 pairs/s with another job running).
-      cmd: OMP_WAIT_POLICY=PASSIVE python -m stages.vae ${key}
+      cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.vae ${key}
       deps:
         - stages/vae.py
         - stages/encoders/networks.py

@@ -171,9 +171,10 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
 def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int) -> None:
     import os
 
-    # Before torch loads OpenMP: idle threads sleep, so a busy shared machine does not
-    # make them spin against each other (the tdc/vae stages' dvc.yaml commands do the same).
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # Before torch loads OpenMP, as the tdc/vae stages' dvc.yaml commands do: waiting threads
+    # spin instead of sleeping, which the many small ops of a training step reward
+    # (16×16: ~10 % more pairs/s than PASSIVE or the default, measured).
+    os.environ.setdefault("OMP_WAIT_POLICY", "ACTIVE")
     from stages.encoders.bench import bench_encoder as run
 
     run(repeats, steps, accuracy_steps, threads)

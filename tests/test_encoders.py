@@ -84,11 +84,11 @@ def test_fast_embedding_equals_lookup():
         assert torch.allclose(a.grad, b.grad, atol=1e-5)
 
 
-@pytest.mark.parametrize("kind", ["tdc", "vae"])
-def test_fast_network_equals_plain(kind):
-    """The fast runtime's kernels (folded embedding + first conv, dense convs) compute the
-    plain network's function and gradients from the same weights."""
-    cfg = NetConfig(kind, 8, channels=8, embedding_dim=4)
+@pytest.mark.parametrize("kind, downsample", [("tdc", "maxpool"), ("tdc", "stride"), ("vae", "maxpool")])
+def test_fast_network_equals_plain(kind, downsample):
+    """The fast runtime's kernels (folded embedding + first conv, dense convs, max-pool before
+    ReLU) compute the plain network's function and gradients from the same weights."""
+    cfg = NetConfig(kind, 8, channels=8, embedding_dim=4, downsample=downsample)
     torch.manual_seed(0)
     plain = build_network(cfg, fast=False)
     fast = build_network(cfg, fast=True)

@@ -8,7 +8,8 @@ in the same process from the same initial weights:
                threads (one per core): an eager PyTorch loop
     optimized  the stage's runtime: bf16 autocast where the CPU has bf16 units,
                channels-last, the embedding folded into the first conv, tiny-grid
-               convs as matmuls, fused Adam, its thread choice (`cpu_threads`)
+               convs as matmuls, max-pool before ReLU, fused Adam, its thread
+               choice (`cpu_threads`)
 
 Repeats alternate between the two (the machine is shared and noisy); medians
 are printed. With `--accuracy-steps N` both are then trained N more steps on

@@ -150,15 +150,21 @@ class Conv3x3(nn.Conv2d):
         return y.view(n, ho, wo, cout).permute(0, 3, 1, 2)
 
 
-def conv_block(cin: int, cout: int, down: str | None, dense: bool = False) -> nn.Sequential:
-    """conv3×3 – BN – ReLU, optionally halving the grid (max-pool or stride 2)."""
+def conv_block(cin: int, cout: int, down: str | None, fast: bool = False) -> nn.Sequential:
+    """conv3×3 – BN – ReLU, optionally halving the grid (max-pool or stride 2).
+
+    `fast` max-pools before the ReLU: ReLU is non-decreasing, so it commutes with
+    the max, and a max that is ≤ 0 gets no gradient either way; the same
+    function and gradient, with the ReLU on a quarter of the cells. Neither
+    module has parameters, so the weights' names do not change.
+    """
     layers: list[nn.Module] = [
-        Conv3x3(cin, cout, stride=2 if down == "stride" else 1, dense=dense),
+        Conv3x3(cin, cout, stride=2 if down == "stride" else 1, dense=fast),
         nn.BatchNorm2d(cout),
         nn.ReLU(inplace=True),
     ]
     if down == "maxpool":
-        layers.append(nn.MaxPool2d(2))
+        layers.insert(2 if fast else 3, nn.MaxPool2d(2))
     return nn.Sequential(*layers)
 
 
