@@ -6,7 +6,8 @@ is noisy). Long runs belong here, not in the test suite.
     demos   mazes per second of the demos stage (plan + minigrid replay), per grid size
     pairs   seconds to sample, label (oracle) and write 700k pairs of a 16×16 ×10 000 video
     env     steps/s: minigrid (sync, 64 envs) vs the batched env (64, 1024 envs), and the
-            maze-sequence task with the embedding reward (64 envs), on 16×16 mazes
+            maze-sequence task with the embedding reward (64 envs) over a PPO run's 6 M steps
+            from a fresh env (encoder calls included), on 16×16 mazes
     encoder training pairs/s of the TDC, 8×8 and 16×16: plain fp32 eager loop vs the stage's
             runtime (bf16 autocast, channels-last, ...), same network, same run
 """
@@ -100,8 +101,18 @@ def random_conv_encoder(dim: int = 256):
     return encode
 
 
+#: The paper's PPO budget per run, in env steps: the sequence task's long-run figure covers one.
+PPO_STEPS = 6_000_000
+
+
 def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
-    """Reference minigrid (sync, 64 envs) vs the batched env (64, 1024) on 16×16, and the sequence task."""
+    """Reference minigrid (sync, 64 envs) vs the batched env (64, 1024) on 16×16, and the sequence task.
+
+    The sequence task's encoder runs once per distinct state, so its cost is up
+    front: a fresh task env is timed over the paper's PPO budget (`PPO_STEPS`),
+    its reset and every encoder call included, and over the first 3 000 steps
+    of that run (cold cache) and the rest (warm) apart.
+    """
     import gymnasium
     import torch
 
@@ -110,11 +121,11 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
     from stages.task import MazeSequence, MazeSequenceEnv
 
     torch.set_num_threads(1)  # one thread while collecting rollouts (DESIGN §7)
-    name, seed = "MiniGrid-RoomsMaze-16x16-v0", 1234
+    name, seed, n, chunk = "MiniGrid-RoomsMaze-16x16-v0", 1234, 64, 3000
     rng = np.random.default_rng(0)
     runs = {
-        "reference sync, 64 envs": (lambda: gymnasium.make_vec(name, 64, vectorization_mode="sync"), 64, 150),
-        "batched, 64 envs": (lambda: gymnasium.make_vec(name, 64, vectorization_mode="vector_entry_point"), 64, 3000),
+        "reference sync, 64 envs": (lambda: gymnasium.make_vec(name, n, vectorization_mode="sync"), n, 150),
+        "batched, 64 envs": (lambda: gymnasium.make_vec(name, n, vectorization_mode="vector_entry_point"), n, chunk),
         "batched, 1024 envs": (
             lambda: gymnasium.make_vec(name, 1024, vectorization_mode="vector_entry_point"), 1024, 400
         ),
@@ -128,43 +139,49 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
 
     def make_task():
         t = params.task
-        return MazeSequenceEnv(sequence, 64, "embedding", encoder, t.tau, t.time_limit, t.goal_reward, t.embed_batch)
+        return MazeSequenceEnv(sequence, n, "embedding", encoder, t.tau, t.time_limit, t.goal_reward, t.embed_batch)
 
-    runs["sequence task, embedding reward, 64 envs"] = (make_task, 64, 3000)
-    rates: dict[str, list[float]] = {k: [] for k in runs}
-    encoded, warm, encoded_warm = [], [], []
+    task_labels = (
+        f"sequence task, embedding reward, 64 envs, {PPO_STEPS / 1e6:g} M steps from a fresh env",
+        f"  of which the first {chunk * n:,} (cold cache)",
+        "  and the rest (warm cache)",
+    )
+    rates: dict[str, list[float]] = {k: [] for k in (*runs, *task_labels)}
+    encoded_cold, encoded_all = [], []
     for r in range(repeats):
-        for label, (make, n, steps) in runs.items():
+        for label, (make, envs, steps) in runs.items():
             env = make()
             env.reset(seed=seed)  # built and warmed outside the timing (numba compiles or loads its cache)
-            env.step(np.zeros(n, dtype=np.int64))
-            task = label.startswith("sequence")
-            if task:
-                # The task's cache fills as it plays (its first reset encodes maze 0's start room):
-                # time a fresh one, reset included, with its kernels already compiled by the one above.
-                env = make()
-                before = env.cache.frames_encoded
-            rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r, task))
-            if task:
-                encoded.append(env.cache.frames_encoded - before)
-                # Training runs millions of steps on one env, whose cache then holds the states
-                # random play visits: time again on it (the encoder cost above does not recur).
-                warm.append(_steps_per_second(env, rng.integers(0, 7, size=(steps, n)), seed + r, True))
-                encoded_warm.append(env.cache.frames_encoded - before - encoded[-1])
+            env.step(np.zeros(envs, dtype=np.int64))
+            rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, envs)), seed + r))
+        make_task().step(np.zeros(n, dtype=np.int64))  # compiles the task's kernels (or loads them)
+        env = make_task()  # fresh: its cache holds the checkpoints only
+        t = time.perf_counter()
+        env.reset(seed=seed + r)
+        spent = []  # seconds per chunk of `chunk` steps, reset in the first
+        while len(spent) * chunk * n < PPO_STEPS:
+            actions = rng.integers(0, 7, size=(chunk, n))  # drawn outside the timing
+            t = time.perf_counter() if spent else t
+            for a in actions:
+                env.step(a)
+            spent.append(time.perf_counter() - t)
+            if len(spent) == 1:
+                encoded_cold.append(env.cache.frames_encoded)
+        encoded_all.append(env.cache.frames_encoded)
+        total = len(spent) * chunk * n
+        rates[task_labels[0]].append(total / sum(spent))
+        rates[task_labels[1]].append(chunk * n / spent[0])
+        rates[task_labels[2]].append((total - chunk * n) / sum(spent[1:]))
     ref = statistics.median(rates["reference sync, 64 envs"])
     print(f"env benchmark, 16x16 mazes (reset seed {seed}: the same first 64 mazes), random actions, {repeats} repeats")
     for label, xs in rates.items():
         med = statistics.median(xs)
         each = ", ".join(f"{x:,.0f}" for x in xs)
-        print(f"  {label:42s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
-    med = statistics.median(warm)
-    each = ", ".join(f"{x:,.0f}" for x in warm)
-    label = "sequence task, same env again (warm cache)"
-    print(f"  {label:42s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
+        print(f"  {label:62s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
     print(
         f"  sequence task: {dataset_name}, checkpoint_every={params.checkpoint_every}, {sequence.num_checkpoints} "
-        f"checkpoints; random-weight conv encoder (256-d); states encoded per run: {encoded}, "
-        f"then on the warm run: {encoded_warm}"
+        f"checkpoints; random-weight conv encoder (256-d); states encoded per run: {encoded_all}, "
+        f"of which in the first {chunk} steps: {encoded_cold}"
     )
 
 

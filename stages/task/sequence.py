@@ -156,14 +156,14 @@ def _visit(
 @numba.njit(cache=True)
 def _settle(
     episode, flags, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint,
-    num_mazes, tau2, time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs,
+    num_mazes, tau2, time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs, tabulated,
 ):  # fmt: skip
     """Rewards, pointers, hand-overs, time limit, infos and episode-end figures of one step, into the
     rows of out_f, out_i, out_b; flags[RESTART, i] is set where env i's episode ends now (the next
     step restarts it). Returns (how many mazes to load: loads[0, :k] gets maze loads[1, :k]; how many
-    episodes ended)."""
+    of those loads are of mazes not `tabulated` yet; how many episodes ended)."""
     num_checkpoints = checkpoint_emb.shape[0] - 1  # its last row is the zero "goal" past the end
-    k = ends = 0
+    k = ends = fresh = 0
     for i in range(flags.shape[1]):
         r, term, trunc, loaded = 0.0, False, False, False
         if flags[RESTART, i]:  # NEXT_STEP autoreset: the sequence starts again; the action was ignored
@@ -171,6 +171,7 @@ def _settle(
             episode[i, SOLVED] = episode[i, SOLVED_STEPS] = 0
             episode[i, LAST_PAID] = -1
             loads[0, k], loads[1, k], loaded = i, 0, True
+            fresh += not tabulated[0]
             k += 1
         else:
             progress = False
@@ -190,6 +191,7 @@ def _settle(
                         break
                     episode[i, MAZE] = m
                     loads[0, k], loads[1, k], loaded = i, m, True
+                    fresh += not tabulated[m]
                     k += 1
                     episode[i, POINTER] = max(episode[i, POINTER], first_checkpoint[m])
                 # Pay the next checkpoint if this state is within tau of it; the pointer moves past it.
@@ -224,7 +226,7 @@ def _settle(
         out_f[MEAN_STEPS, i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
         out_i[INFO_MAZE, i], out_i[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
         out_i[INFO_MAZE_STEPS, i] = 0 if loaded else step_count[i]  # a loaded maze starts at step 0
-    return k, ends
+    return k, fresh, ends
 
 
 def start_room_states(seq: MazeSequence, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -402,6 +404,7 @@ class MazeSequenceEnv(VectorEnv):
         self._minigrid_flags = self._flags[:2]  # as `MazeBatch.step` fills them
         self._num_ended = 0  # episodes that ended on the last step
         self._all = np.ones(n, dtype=np.bool_)
+        self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
         # Each maze's start state as `MazeBatch.load` takes it, and as the cache keys it.
         self._start = np.column_stack([sequence.start_pos, sequence.start_dir]).astype(np.int64)
         k = sequence.num_mazes
@@ -413,7 +416,8 @@ class MazeSequenceEnv(VectorEnv):
         self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
         self._no_reward = np.empty(n)  # minigrid's reward: the task has its own
         self._no_goal = np.empty((n, 1), np.float32)
-        self._tabulated = np.zeros(sequence.num_mazes, dtype=np.bool_)  # start rooms encoded
+        # Start rooms encoded (`_tabulate`); for sparse there is nothing to encode.
+        self._tabulated = np.full(sequence.num_mazes, reward != "embedding", dtype=np.bool_)
         self._tau2 = self.tau * self.tau
         self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
         if reward != "embedding":  # the kernels take arrays of the right types either way
@@ -439,8 +443,6 @@ class MazeSequenceEnv(VectorEnv):
 
     def _tabulate(self, mazes: np.ndarray) -> None:
         """Encode the start rooms of the mazes not tabulated yet (`start_room_states`), in a few calls."""
-        if self.reward_kind != "embedding":
-            return
         todo = mazes[~self._tabulated[mazes]]
         for m in np.unique(todo).tolist() if len(todo) else ():
             self._tabulated[m] = True
@@ -452,7 +454,7 @@ class MazeSequenceEnv(VectorEnv):
 
     def _infos(self, out_i: np.ndarray | None = None, out_f=None, out_b=None) -> dict[str, Any]:
         """The step's info dict from `_settle`'s outputs (None: after a reset, from the state)."""
-        every = self._all.copy()
+        every = self._all
         if out_i is None:
             maze, checkpoint, steps = self.maze.copy(), self.last_paid.copy(), self.batch.step_count.copy()
         else:
@@ -508,13 +510,14 @@ class MazeSequenceEnv(VectorEnv):
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
         out_f, out_i, out_b = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
         goal_obs = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else self._no_goal
-        loads, self._num_ended = _settle(
+        loads, fresh, self._num_ended = _settle(
             self.episode, flags, b.step_count, self._visit, c.keys, c.rows, c.store, self.checkpoint_emb,
             seq.first_checkpoint, seq.num_mazes, self._tau2, self.time_limit, self._goal_pay, embedding,
-            out_f, out_i, out_b, self._loads, goal_obs,
+            out_f, out_i, out_b, self._loads, goal_obs, self._tabulated,
         )  # fmt: skip
         if loads:  # maze hand-overs and restarts, after `_visit` read the old mazes' frames
             self._load(self._loads[0, :loads], self._loads[1, :loads])
-            self._tabulate(self._loads[1, :loads])
+            if fresh:
+                self._tabulate(self._loads[1, :loads])
         obs = self._observation(goal_obs if embedding else None)
         return obs, out_f[REWARD], out_b[OUT_TERMINATED], out_b[OUT_TRUNCATED], self._infos(out_i, out_f, out_b)
