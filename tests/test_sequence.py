@@ -195,6 +195,19 @@ def test_encoder_runs_once_per_state(demo_dirs):
     assert enc.calls < 3000
 
 
+def test_entering_a_maze_tabulates_its_start_room(demo_dirs):
+    """Each maze's start room is encoded when an agent first enters it (and on restarts, not again)."""
+    seq, env = make(demo_dirs, 8, every=4, time_limit=10)
+    env.reset()
+    first_maze = seq.expert_actions[: read_mazes(demo_dirs[8] / "mazes.parquet").expert_length[0]]
+    play(env, first_maze)  # the expert reaches maze 0's goal: maze 1 is loaded
+    assert env.maze[0] == 1 and env._tabulated.tolist()[:3] == [True, True, False]
+    assert not env.cache.missing(start_room_states(seq, 1)[0]).any()
+    frames = env.cache.encoder.frames
+    play(env, [0] * 11)  # the time limit ends the episode; the restart re-enters maze 0
+    assert env.maze[0] == 0 and env.cache.encoder.frames == frames
+
+
 def test_start_room_frames_are_what_the_env_shows(demo_dirs):
     """A tabulated state's frame is the observation there: its embedding is the encoder's of that observation."""
     seq, env = make(demo_dirs, 16, every=4, n=4)
