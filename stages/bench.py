@@ -68,12 +68,10 @@ def bench_pairs(repeats: int, dataset_name: str = "maze16_10k") -> None:
     )
 
 
-def _steps_per_second(env, actions: np.ndarray, seed: int, time_reset: bool = False) -> float:
-    """Env steps (all envs counted) per second over `actions` [T, N], after a reset (timed too if asked)."""
-    t = time.perf_counter()
+def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
+    """Env steps (all envs counted) per second over `actions` [T, N], after a reset."""
     env.reset(seed=seed)
-    if not time_reset:
-        t = time.perf_counter()
+    t = time.perf_counter()
     for a in actions:
         env.step(a)
     return actions.size / (time.perf_counter() - t)
@@ -141,8 +139,9 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
         t = params.task
         return MazeSequenceEnv(sequence, n, "embedding", encoder, t.tau, t.time_limit, t.goal_reward, t.embed_batch)
 
+    chunks = -(-PPO_STEPS // (chunk * n))  # timed apart, their actions drawn outside the timing
     task_labels = (
-        f"sequence task, embedding reward, 64 envs, {PPO_STEPS / 1e6:g} M steps from a fresh env",
+        f"sequence task, embedding reward, 64 envs, {chunks * chunk * n / 1e6:.1f} M steps from a fresh env",
         f"  of which the first {chunk * n:,} (cold cache)",
         "  and the rest (warm cache)",
     )
@@ -156,19 +155,19 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
             rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, envs)), seed + r))
         make_task().step(np.zeros(n, dtype=np.int64))  # compiles the task's kernels (or loads them)
         env = make_task()  # fresh: its cache holds the checkpoints only
-        t = time.perf_counter()
-        env.reset(seed=seed + r)
-        spent = []  # seconds per chunk of `chunk` steps, reset in the first
-        while len(spent) * chunk * n < PPO_STEPS:
-            actions = rng.integers(0, 7, size=(chunk, n))  # drawn outside the timing
-            t = time.perf_counter() if spent else t
+        spent = []  # seconds per chunk
+        for c in range(chunks):
+            actions = rng.integers(0, 7, size=(chunk, n))
+            t = time.perf_counter()
+            if c == 0:
+                env.reset(seed=seed + r)  # timed: it encodes maze 0's start room
             for a in actions:
                 env.step(a)
             spent.append(time.perf_counter() - t)
-            if len(spent) == 1:
+            if c == 0:
                 encoded_cold.append(env.cache.frames_encoded)
         encoded_all.append(env.cache.frames_encoded)
-        total = len(spent) * chunk * n
+        total = chunks * chunk * n
         rates[task_labels[0]].append(total / sum(spent))
         rates[task_labels[1]].append(chunk * n / spent[0])
         rates[task_labels[2]].append((total - chunk * n) / sum(spent[1:]))
