@@ -14,8 +14,8 @@ video` draws all three from the whole video, the paper's single-video setting.
 
 Writes `data/pairs/<dataset>/{train,val,test}/part-NNNN.parquet` (columns:
 records.PAIR_COLUMNS) and `reports/pairs/<dataset>.json`, with the accuracy of
-the dynamics-aware oracle (stages/expert/oracle.py): the ceiling for any
-frame-pair classifier.
+the dynamics-aware oracle (stages/expert/oracle.py): exact within a maze, the
+best rule on two visible facts across mazes.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Trains φ (stages/encoders/networks.py: per-channel embeddings, three conv–BN�
 blocks, three residual blocks, 256-d) jointly with the classifier φ(a) ⊙ φ(b) →
 MLP → bucket, by cross-entropy on the train pairs, Adam, early stopping on
 validation accuracy; scores the test pairs overall, per bucket, within and
-across mazes, beside the pairs stage's oracle ceiling and the paper's Table 1.
+across mazes, beside the pairs stage's oracle and the paper's Table 1.
 
     python -m stages.tdc maze16_10k              # what `dvc repro` runs
 
@@ -91,7 +91,7 @@ def test_metrics(pred: np.ndarray, pairs: PairSplit, labels: list[str]) -> dict:
 
 
 def read_oracle(pairs_report: Path | None) -> dict | None:
-    """The pairs stage's oracle accuracy per split (the ceiling beside the TDC's)."""
+    """The pairs stage's oracle accuracy per split (the reference beside the TDC's)."""
     if pairs_report is None or not Path(pairs_report).exists():
         return None
     report = json.loads(Path(pairs_report).read_text())
