@@ -192,11 +192,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     params = load_params(args.params)
     dataset = params.dataset(args.dataset)
+    paths = DatasetPaths(args.dataset)
     summary = run_demos(
         dataset,
         params.demos,
-        DatasetPaths(args.dataset).demos,
-        DatasetPaths(args.dataset).demos_report,
+        paths.demos,
+        paths.demos_report,
         workers=args.workers,
         progress=True,
     )

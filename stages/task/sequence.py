@@ -53,7 +53,7 @@ from gymnasium.vector.utils import batch_space
 
 from stages.records import read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
-from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, NUM_ACTIONS, MazeBatch, as_actions
+from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, CELLS, NUM_ACTIONS, OBS, MazeBatch, as_actions
 from stages.world.maze import (
     COLOR_RED,
     DIR_TO_VEC,
@@ -123,7 +123,7 @@ def _visit(
     frames costs far less than the calls they would otherwise take (~0.7 ms each plus ~0.09 ms a frame
     for the bench's encoder).
     """
-    cells, obs = grids[0], grids[1]
+    cells, obs = grids[CELLS], grids[OBS]
     size = cells.shape[1]
     misses = 0
     for i in range(flags.shape[1]):
@@ -444,7 +444,7 @@ class MazeSequenceEnv(VectorEnv):
     def _tabulate(self, mazes: np.ndarray) -> None:
         """Encode the start rooms of the mazes not tabulated yet (`start_room_states`), in a few calls."""
         todo = mazes[~self._tabulated[mazes]]
-        for m in np.unique(todo).tolist() if len(todo) else ():
+        for m in np.unique(todo).tolist():
             self._tabulated[m] = True
             keys, frames = start_room_states(self.seq, m)
             new = self.cache.missing(keys)
