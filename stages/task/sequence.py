@@ -51,9 +51,22 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from stages.jit import depends_on
 from stages.records import read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
-from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, CELLS, NUM_ACTIONS, OBS, MazeBatch, as_actions
+from stages.world.batched import (
+    AGENT_DIR,
+    AGENT_X,
+    AGENT_Y,
+    CELLS,
+    NUM_ACTIONS,
+    OBS,
+    MazeBatch,
+    _load_mazes,
+    _step_mazes,
+    as_actions,
+    unknown_action,
+)
 from stages.world.maze import (
     COLOR_RED,
     DIR_TO_VEC,
@@ -75,13 +88,19 @@ TABLE_BATCH = 64
 
 # ---------------------------------------------------------------- numba kernels
 #
-# The task's step after the maze dynamics (`MazeBatch.step`), in two kernels
-# over all envs: `_visit` finds the states to score and the ones the cache
-# lacks; Python encodes those in one batch; `_settle` pays checkpoints and
-# goals, moves pointers, runs the time limit and fills the outputs. Numpy's
-# many small calls cost ~165 µs per step here; the kernels ~10 µs. They probe
-# the cache's table through `cache.slot`: numba's on-disk cache does not track
-# that file, so after editing `slot` also touch this file (or clear __pycache__).
+# The task's step is one kernel call, `_step`: the maze dynamics
+# (`batched._step_mazes`), then `_visit` finds the states to score and the ones
+# the cache lacks. Where it lacks none (nearly every step once the start rooms
+# are known), `_finish` follows in the same call: `_settle` pays checkpoints and
+# goals, moves pointers, runs the time limit and fills the outputs, then the
+# maze loads it asks for and the observation copy. Otherwise Python encodes the
+# missing states in one batch and calls `_finish` itself. Numpy's many small
+# calls cost ~165 µs per step here; the kernel ~12 µs, of which ~2 µs is
+# numba's dispatch (~60 ns an array argument) and ~4 µs the two fresh
+# observation arrays. The kernels call each other once per step, not per env
+# (a call passes every array with a reference count update), and
+# `jit.depends_on` recompiles them when a kernel of another file they compile
+# in (`cache.slot`, `batched.py`'s) is edited.
 
 #: Columns of `MazeSequenceEnv.episode`, int64[N, 6].
 MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
@@ -109,6 +128,7 @@ def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
     return misses + 1
 
 
+@depends_on(slot)
 @numba.njit(cache=True)
 def _visit(
     episode, flags, num_mazes, start_key, start_obs, grids, door_pos, num_doors, agent, table, visit, miss_keys,
@@ -153,6 +173,7 @@ def _visit(
     return misses
 
 
+@depends_on(slot)
 @numba.njit(cache=True)
 def _settle(
     episode, flags, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint,
@@ -227,6 +248,68 @@ def _settle(
         out_i[INFO_MAZE, i], out_i[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
         out_i[INFO_MAZE_STEPS, i] = 0 if loaded else step_count[i]  # a loaded maze starts at step 0
     return k, fresh, ends
+
+
+@depends_on(_settle, _load_mazes)
+@numba.njit(cache=True)
+def _finish(
+    table, rows, store, out_f, out_i, out_b, goal_obs, grid,
+    grids, agent, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
+    tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
+    tau2, time_limit, goal_pay, embedding,
+):  # fmt: skip
+    """`_settle`, the maze loads it asks for (after `_visit` read the old mazes' frames), and the
+    observation into `grid`; returns `_settle`'s three counts. The arguments are `_step`'s."""
+    k, fresh, ends = _settle(
+        episode, flags, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint, num_mazes, tau2,
+        time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs, tabulated,
+    )  # fmt: skip
+    if k:  # maze hand-overs and restarts
+        cells, obs = grids[CELLS], grids[OBS]
+        _load_mazes(
+            cells, obs, agent, step_count, door_pos, num_doors, loads[0, :k], loads[1, :k], start_obs, start,
+            maze_doors, maze_num_doors,
+        )  # fmt: skip
+    src, dst = grids[OBS].reshape(-1), grid.reshape(-1)  # a flat loop: numba's array assignment is slower
+    for q in range(dst.shape[0]):
+        dst[q] = src[q]
+    return k, fresh, ends
+
+
+@depends_on(_step_mazes, _visit, _finish)
+@numba.njit(cache=True)
+def _step(
+    actions, table, rows, store, out_f, out_i, out_b, goal_obs, grid,
+    grids, agent, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
+    tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
+    tau2, time_limit, goal_pay, embedding,
+):  # fmt: skip
+    """One step of every env. The first nine arguments change from step to step (the cache's arrays
+    when it grows); the rest are `MazeSequenceEnv._kernel_args`.
+
+    Returns (the index of the first unknown action, or -1: then nothing moved; how many states
+    `_visit` queued for the encoder: then Python encodes them and calls `_finish`; else `_finish`'s
+    three counts).
+    """
+    # Envs restarting their episode stand still. `_step_mazes` sets the ended flags in its `ended`
+    # argument: a copy, so that flags[RESTART] stays the mask.
+    bad, _ = _step_mazes(grids, agent, step_count, actions, flags[RESTART].copy(), NO_TRUNCATION, no_reward, flags[:2])
+    if bad >= 0:
+        return bad, 0, 0, 0, 0
+    if embedding:
+        misses = _visit(
+            episode, flags, num_mazes, start_key, start_obs, grids, door_pos, num_doors, agent, table, visit,
+            miss_keys, miss_frames,
+        )  # fmt: skip
+        if misses:
+            return -1, misses, 0, 0, 0
+    k, fresh, ends = _finish(
+        table, rows, store, out_f, out_i, out_b, goal_obs, grid,
+        grids, agent, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
+        tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
+        tau2, time_limit, goal_pay, embedding,
+    )  # fmt: skip
+    return -1, 0, k, fresh, ends
 
 
 def start_room_states(seq: MazeSequence, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -401,11 +484,10 @@ class MazeSequenceEnv(VectorEnv):
         self.idle, self.solved, self.solved_steps = (self.episode[:, c] for c in (IDLE, SOLVED, SOLVED_STEPS))
         self._flags = np.zeros((3, n), dtype=np.bool_)  # rows GOAL, MINIGRID_TRUNCATED, RESTART
         self._autoreset = self._flags[RESTART]
-        self._minigrid_flags = self._flags[:2]  # as `MazeBatch.step` fills them
         self._num_ended = 0  # episodes that ended on the last step
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
-        # Each maze's start state as `MazeBatch.load` takes it, and as the cache keys it.
+        # Each maze's start state as `MazeBatch.load` (and `_load_mazes`) takes it, and as the cache keys it.
         self._start = np.column_stack([sequence.start_pos, sequence.start_dir]).astype(np.int64)
         k = sequence.num_mazes
         self._start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
@@ -423,6 +505,14 @@ class MazeSequenceEnv(VectorEnv):
         if reward != "embedding":  # the kernels take arrays of the right types either way
             self.checkpoint_emb = np.zeros((1, 1), np.float32)
             self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
+        #: `_step`'s arguments after the per-step ones: arrays updated in place, tables, scalars.
+        b = self.batch
+        self._kernel_args = (
+            b.grids, b.agent, b.step_count, b.door_pos, b.num_doors, self._no_reward, self.episode, self._flags,
+            self._visit, self._miss_keys, self._miss_frames, self._loads, self._tabulated, self._start_key,
+            sequence.start_obs, self._start, sequence.door_pos, sequence.num_doors, sequence.first_checkpoint,
+            self.checkpoint_emb, sequence.num_mazes, self._tau2, self.time_limit, self._goal_pay, reward == "embedding",
+        )  # fmt: skip
 
     def _embed_checkpoints(self, encoder: Encoder, embed_batch: int) -> np.ndarray:
         obs = self.seq.checkpoint_obs
@@ -436,10 +526,6 @@ class MazeSequenceEnv(VectorEnv):
         return np.concatenate(parts)
 
     # ------------------------------------------------------------ state
-
-    def _load(self, envs: np.ndarray, mazes: np.ndarray) -> None:
-        s = self.seq
-        self.batch.load(envs, mazes, s.start_obs, self._start, s.door_pos, s.num_doors)
 
     def _tabulate(self, mazes: np.ndarray) -> None:
         """Encode the start rooms of the mazes not tabulated yet (`start_room_states`), in a few calls."""
@@ -468,12 +554,6 @@ class MazeSequenceEnv(VectorEnv):
             info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = out_f[MEAN_STEPS], done
         return info
 
-    def _observation(self, goal: np.ndarray | None) -> dict[str, np.ndarray]:
-        obs = {"grid": self.batch.obs.copy()}
-        if goal is not None:
-            obs["goal"] = goal
-        return obs
-
     # ------------------------------------------------------------ gymnasium API
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -483,41 +563,36 @@ class MazeSequenceEnv(VectorEnv):
             if not isinstance(mask, np.ndarray) or mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
                 raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
         envs = np.flatnonzero(mask)
-        self._load(envs, np.zeros(len(envs), dtype=np.int64))
+        seq, first = self.seq, np.zeros(len(envs), dtype=np.int64)
+        self.batch.load(envs, first, seq.start_obs, self._start, seq.door_pos, seq.num_doors)
         self._tabulate(np.zeros(1, dtype=np.int64))
         self.episode[envs] = 0
         self.last_paid[envs] = -1
         self._autoreset[envs] = False
         self._num_ended = int(self._autoreset.sum())
-        goal = self.checkpoint_emb[self.pointer] if self.reward_kind == "embedding" else None
-        return self._observation(goal), self._infos()
+        obs = {"grid": self.batch.obs.copy()}
+        if self.reward_kind == "embedding":
+            obs["goal"] = self.checkpoint_emb[self.pointer]
+        return obs, self._infos()
 
     def step(self, actions):
         actions = as_actions(actions, self.num_envs)
-        b, seq, n, c, flags = self.batch, self.seq, self.num_envs, self.cache, self._flags
-        embedding = self.reward_kind == "embedding"
-        # The maze dynamics into flags[GOAL] (and the unused truncation); envs restarting their episode
-        # stand still (their action is ignored). The kernel sets ended flags in its `ended` argument:
-        # a copy, so that flags[RESTART] stays the mask.
-        b.step(actions, self._autoreset.copy(), self._no_reward, self._minigrid_flags)
-        if embedding:
-            misses = _visit(
-                self.episode, flags, seq.num_mazes, self._start_key, seq.start_obs, b.grids, b.door_pos,
-                b.num_doors, b.agent, c.keys, self._visit, self._miss_keys, self._miss_frames,
-            )  # fmt: skip
-            if misses:  # one encoder call per step at most, only for states never seen (and their twins)
-                c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])
+        n, c, embedding = self.num_envs, self.cache, self.reward_kind == "embedding"
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
         out_f, out_i, out_b = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
-        goal_obs = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else self._no_goal
-        loads, fresh, self._num_ended = _settle(
-            self.episode, flags, b.step_count, self._visit, c.keys, c.rows, c.store, self.checkpoint_emb,
-            seq.first_checkpoint, seq.num_mazes, self._tau2, self.time_limit, self._goal_pay, embedding,
-            out_f, out_i, out_b, self._loads, goal_obs, self._tabulated,
-        )  # fmt: skip
-        if loads:  # maze hand-overs and restarts, after `_visit` read the old mazes' frames
-            self._load(self._loads[0, :loads], self._loads[1, :loads])
-            if fresh:
-                self._tabulate(self._loads[1, :loads])
-        obs = self._observation(goal_obs if embedding else None)
+        grid = np.empty_like(self.batch.obs)
+        goal = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else self._no_goal
+        bad, misses, loads, fresh, self._num_ended = _step(
+            actions, c.keys, c.rows, c.store, out_f, out_i, out_b, goal, grid, *self._kernel_args
+        )
+        if bad >= 0:
+            raise unknown_action(actions, bad)
+        if misses:  # one encoder call per step at most, only for states never seen (and their twins)
+            c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])  # may grow c's arrays
+            loads, fresh, self._num_ended = _finish(
+                c.keys, c.rows, c.store, out_f, out_i, out_b, goal, grid, *self._kernel_args
+            )
+        if fresh:
+            self._tabulate(self._loads[1, :loads])
+        obs = {"grid": grid, "goal": goal} if embedding else {"grid": grid}
         return obs, out_f[REWARD], out_b[OUT_TERMINATED], out_b[OUT_TRUNCATED], self._infos(out_i, out_f, out_b)

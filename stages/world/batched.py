@@ -77,13 +77,13 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 #
 # Kernels hold the dynamics, each one loop over all mazes: `_step_mazes` moves
 # them, `_load_mazes` (from tables of start states) and `_load_layouts` (from
-# drawn layouts) put mazes in their start state. The gymnasium env below and the
-# maze-sequence task (stages/task/sequence.py) call them from Python. They are
-# not numba helpers called from other kernels on purpose: numba then passes
-# every array with a reference count update (~100 ns per maze and step, 5x the
-# step itself), and its on-disk cache would not notice an edit here in a kernel
-# cached in another file. (`_load_layouts` calls `_encode_layout`, once per
-# reset and in this file: neither concern applies.)
+# drawn layouts) put mazes in their start state. The gymnasium env below calls
+# them from Python, the maze-sequence task from its own step kernel
+# (stages/task/sequence.py, once per step; `jit.depends_on` recompiles it when
+# this file changes). Inside them, the work per maze is written out rather than
+# put in helpers taking arrays: numba passes every array of a call with a
+# reference count update (~100 ns per maze and step, 5x the step itself).
+# (`_load_layouts` calls `_encode_layout` per maze, but only on resets.)
 
 #: Columns of `MazeBatch.agent`, int64[N, 3].
 AGENT_X, AGENT_Y, AGENT_DIR = 0, 1, 2
