@@ -32,10 +32,19 @@ def expert_action(fast, i, solvers):
     layout = fast.layouts[i]
     solver = solvers.setdefault(id(layout), MazeSolver(layout))
     b = fast.batch
-    s = solver.state(b.pos[i], b.direction[i], int(b.door_masks()[i]))
+    s = solver.state(b.pos[i], b.direction[i], int(b.open_doors[i]))
     if solver.h[s] in (0, UNREACHABLE):
         return 2
-    return solver.plan(np.random.default_rng(0), b.pos[i], b.direction[i], int(b.door_masks()[i]))[0]
+    return solver.plan(np.random.default_rng(0), b.pos[i], b.direction[i], int(b.open_doors[i]))[0]
+
+
+def open_doors_in_minigrid(ref, fast) -> np.ndarray:
+    """int64[N]: the doors open in each minigrid env, as bits in the batch's door order."""
+    b, out = fast.batch, []
+    for i, env in enumerate(ref.envs):
+        grid = env.unwrapped.grid
+        out.append(sum(1 << k for k in range(b.num_doors[i]) if grid.get(*b.door_pos[i, k].tolist()).is_open))
+    return np.array(out)
 
 
 def assert_same(ref_out, fast_out, where):
@@ -55,7 +64,7 @@ def assert_same(ref_out, fast_out, where):
     data=st.data(),
 )
 def test_parity_with_minigrid(name, seed, n, max_steps, mode, guide, data):
-    """Same seeds, same actions → identical obs, rewards, terminations, truncations, infos."""
+    """Same seeds, same actions → identical obs, rewards, terminations, truncations, infos, open doors."""
     ref, fast = make_pair(name, n, max_steps=max_steps, autoreset_mode=mode)
     o_ref, _ = ref.reset(seed=seed)
     o_fast, _ = fast.reset(seed=seed)
@@ -78,6 +87,7 @@ def test_parity_with_minigrid(name, seed, n, max_steps, mode, guide, data):
         )
         r, f = ref.step(actions), fast.step(actions)
         assert_same(r, f, f"step {t}, actions {actions.tolist()}")
+        assert np.array_equal(fast.batch.open_doors, open_doors_in_minigrid(ref, fast)), f"open doors at step {t}"
         assert sorted(r[4]) == sorted(f[4])
         if "final_obs" in r[4]:
             assert np.array_equal(r[4]["_final_obs"], f[4]["_final_obs"])

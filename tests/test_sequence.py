@@ -149,7 +149,7 @@ def test_leaving_a_maze_skips_its_missed_checkpoints(demo_dirs, size):
         env.reset()
         paid = env.step(np.array([first_action]))[1][0]
         b = env.batch
-        plan = solver.plan(np.random.default_rng(0), b.pos[0], b.direction[0], int(b.door_masks()[0]))
+        plan = solver.plan(np.random.default_rng(0), b.pos[0], b.direction[0], int(b.open_doors[0]))
         paid += sum(o[1][0] for o in play(env, plan))
         if paid < first[1] - first[0]:  # maze 0's frames after the first, and maze 1's first
             break
@@ -180,7 +180,7 @@ def test_encoder_runs_once_per_state(demo_dirs):
         env.step(rng.choice([0, 1, 2, 2, 5], size=8))
         b = env.batch
         entered.update(env.maze.tolist())
-        seen.update(state_keys(env.maze, b.door_masks(), b.pos, b.direction, 16).tolist())
+        seen.update(state_keys(env.maze, b.open_doors.copy(), b.pos, b.direction, 16).tolist())
         if t == 1499:
             half = enc.frames
     # Only states seen, their turned twins (a new state is encoded with the other three
@@ -218,7 +218,7 @@ def test_start_room_frames_are_what_the_env_shows(demo_dirs):
     for _ in range(300):
         obs, *_ = env.step(rng.choice([0, 1, 2, 2], size=4))
         b = env.batch
-        keys = state_keys(env.maze.copy(), b.door_masks(), b.pos.copy(), b.direction.copy(), 16)
+        keys = state_keys(env.maze.copy(), b.open_doors.copy(), b.pos.copy(), b.direction.copy(), 16)
         rows = np.empty(4, dtype=np.int64)
         _lookup(env.cache.keys, env.cache.rows, keys, rows)
         for i in np.flatnonzero(np.isin(keys, list(room)) & ~np.isin(keys, seq.checkpoint_key)):

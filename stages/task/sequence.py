@@ -61,6 +61,7 @@ from stages.world.batched import (
     CELLS,
     NUM_ACTIONS,
     OBS,
+    OPEN_DOORS,
     MazeBatch,
     _load_mazes,
     _step_mazes,
@@ -70,7 +71,6 @@ from stages.world.batched import (
 from stages.world.maze import (
     COLOR_RED,
     DIR_TO_VEC,
-    DOOR_OPEN,
     MAX_DOORS,
     OBJ_AGENT,
     OBJ_DOOR,
@@ -108,7 +108,7 @@ MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
 #: maze's goal) and truncated (unused: the task has its own time limit), as `MazeBatch.step` fills
 #: the first two; and the envs whose episode ended last step (the next one restarts them).
 GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
-#: A step's fresh outputs, packed (each kernel argument costs ~0.2 µs of dispatch): rows of
+#: A step's fresh outputs, packed (each array argument costs ~60 ns of dispatch): rows of
 #: float64[2, N], int64[5, N] and bool[3, N].
 REWARD, MEAN_STEPS = range(2)
 MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS = range(5)
@@ -130,10 +130,7 @@ def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
 
 @depends_on(slot)
 @numba.njit(cache=True)
-def _visit(
-    episode, flags, num_mazes, start_key, start_obs, grids, door_pos, num_doors, agent, table, visit, miss_keys,
-    miss_frames,
-):  # fmt: skip
+def _visit(episode, flags, num_mazes, start_key, start_obs, grids, state, table, visit, miss_keys, miss_frames):
     """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
     its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames
     (room for 5 per env). Returns how many.
@@ -143,8 +140,8 @@ def _visit(
     frames costs far less than the calls they would otherwise take (~0.7 ms each plus ~0.09 ms a frame
     for the bench's encoder).
     """
-    cells, obs = grids[CELLS], grids[OBS]
-    size = cells.shape[1]
+    obs = grids[OBS]
+    size = obs.shape[1]
     misses = 0
     for i in range(flags.shape[1]):
         visit[i, 0] = visit[i, 1] = EMPTY
@@ -154,15 +151,11 @@ def _visit(
         if flags[GOAL, i] and m + 1 < num_mazes:
             visit[i, 1] = start_key[m + 1]
             misses = _add_miss(table, visit[i, 1], start_obs[m + 1], miss_keys, miss_frames, misses)
-        # `cache.state_keys` of the state now, doors read from the cells. Written out here, as is the
-        # cache probe: a helper taking arrays costs two reference count updates per array and call
-        # (~5 µs a step over 64 envs), inline or not; `_add_miss` only runs on the rare misses.
-        mask = 0
-        for k in range(num_doors[i]):
-            if cells[i, door_pos[i, k, 0], door_pos[i, k, 1], 2] == DOOR_OPEN:
-                mask |= 1 << k
-        x, y, d = agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR]
-        key = (((m * 64 + mask) * size + y) * size + x) * 4 + d
+        # `cache.state_keys` of the state now. Written out here, as is the cache probe: a helper
+        # taking arrays costs two reference count updates per array and call (~5 µs a step over 64
+        # envs), inline or not; `_add_miss` only runs on the rare misses.
+        x, y, d = state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR]
+        key = (((m * 64 + state[i, OPEN_DOORS]) * size + y) * size + x) * 4 + d
         visit[i, 0] = key
         if table[slot(table, key)] != key:  # a new state: queue it with its turned twins
             for turn in range(4):
@@ -254,7 +247,7 @@ def _settle(
 @numba.njit(cache=True)
 def _finish(
     table, rows, store, out_f, out_i, out_b, goal_obs, grid,
-    grids, agent, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
+    grids, state, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
     tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
     tau2, time_limit, goal_pay, embedding,
 ):  # fmt: skip
@@ -267,7 +260,7 @@ def _finish(
     if k:  # maze hand-overs and restarts
         cells, obs = grids[CELLS], grids[OBS]
         _load_mazes(
-            cells, obs, agent, step_count, door_pos, num_doors, loads[0, :k], loads[1, :k], start_obs, start,
+            cells, obs, state, step_count, door_pos, num_doors, loads[0, :k], loads[1, :k], start_obs, start,
             maze_doors, maze_num_doors,
         )  # fmt: skip
     src, dst = grids[OBS].reshape(-1), grid.reshape(-1)  # a flat loop: numba's array assignment is slower
@@ -280,7 +273,7 @@ def _finish(
 @numba.njit(cache=True)
 def _step(
     actions, table, rows, store, out_f, out_i, out_b, goal_obs, grid,
-    grids, agent, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
+    grids, state, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
     tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
     tau2, time_limit, goal_pay, embedding,
 ):  # fmt: skip
@@ -293,19 +286,19 @@ def _step(
     """
     # Envs restarting their episode stand still. `_step_mazes` sets the ended flags in its `ended`
     # argument: a copy, so that flags[RESTART] stays the mask.
-    bad, _ = _step_mazes(grids, agent, step_count, actions, flags[RESTART].copy(), NO_TRUNCATION, no_reward, flags[:2])
+    ended = flags[RESTART].copy()
+    bad, _ = _step_mazes(grids, state, step_count, door_pos, actions, ended, NO_TRUNCATION, no_reward, flags[:2])
     if bad >= 0:
         return bad, 0, 0, 0, 0
     if embedding:
         misses = _visit(
-            episode, flags, num_mazes, start_key, start_obs, grids, door_pos, num_doors, agent, table, visit,
-            miss_keys, miss_frames,
-        )  # fmt: skip
+            episode, flags, num_mazes, start_key, start_obs, grids, state, table, visit, miss_keys, miss_frames
+        )
         if misses:
             return -1, misses, 0, 0, 0
     k, fresh, ends = _finish(
         table, rows, store, out_f, out_i, out_b, goal_obs, grid,
-        grids, agent, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
+        grids, state, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
         tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
         tau2, time_limit, goal_pay, embedding,
     )  # fmt: skip
@@ -508,7 +501,7 @@ class MazeSequenceEnv(VectorEnv):
         #: `_step`'s arguments after the per-step ones: arrays updated in place, tables, scalars.
         b = self.batch
         self._kernel_args = (
-            b.grids, b.agent, b.step_count, b.door_pos, b.num_doors, self._no_reward, self.episode, self._flags,
+            b.grids, b.state, b.step_count, b.door_pos, b.num_doors, self._no_reward, self.episode, self._flags,
             self._visit, self._miss_keys, self._miss_frames, self._loads, self._tabulated, self._start_key,
             sequence.start_obs, self._start, sequence.door_pos, sequence.num_doors, sequence.first_checkpoint,
             self.checkpoint_emb, sequence.num_mazes, self._tau2, self.time_limit, self._goal_pay, reward == "embedding",

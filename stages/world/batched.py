@@ -85,25 +85,28 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 # reference count update (~100 ns per maze and step, 5x the step itself).
 # (`_load_layouts` calls `_encode_layout` per maze, but only on resets.)
 
-#: Columns of `MazeBatch.agent`, int64[N, 3].
-AGENT_X, AGENT_Y, AGENT_DIR = 0, 1, 2
+#: Columns of `MazeBatch.state`, int64[N, 4]: the agent's cell and direction, and the doors open
+#: (bit k: door k, in the order of `MazeBatch.door_pos`), the state the expert and the task key on.
+AGENT_X, AGENT_Y, AGENT_DIR, OPEN_DOORS = 0, 1, 2, 3
 #: Planes of `MazeBatch.grids` (cells, observations) and rows of the step's `flags`.
 CELLS, OBS = 0, 1
 TERMINATED, TRUNCATED = 0, 1
 
 
 @numba.njit(cache=True)
-def _step_mazes(grids, agent, step_count, actions, ended, max_steps, rewards, flags):
+def _step_mazes(grids, state, step_count, door_pos, actions, ended, max_steps, rewards, flags):
     """Step every maze i with ended[i] False (the others are being reset and stand still).
 
     grids uint8[2, N, W, W, 3]: grids[CELLS] the grid encoding without the
     agent (doors' state live here), grids[OBS] the same with the agent drawn
     in, kept up to date cell by cell rather than recomputed (two cells change
-    per step at most). flags bool[2, N]: terminated, truncated. On return
+    per step at most); state[:, OPEN_DOORS] follows the toggles (reading
+    it from the cells would cost the task ~0.8 µs a step over 64 mazes).
+    flags bool[2, N]: terminated, truncated. On return
     ended[i] = terminated[i] or truncated[i]. Returns (the index of the first
     unknown action, checked before any maze moves, or -1; the number of mazes
     that ended). One call does what five numpy calls would (~0.5 µs each, while
-    the step itself is ~1 µs per 64 mazes); each array argument costs ~0.2 µs
+    the step itself is ~1 µs per 64 mazes); each array argument costs ~60 ns
     of dispatch, hence the packed grids and flags.
     """
     cells, obs = grids[CELLS], grids[OBS]
@@ -118,7 +121,7 @@ def _step_mazes(grids, agent, step_count, actions, ended, max_steps, rewards, fl
             rewards[i], terminated[i], truncated[i], ended[i] = 0.0, False, False, False
             continue
         step_count[i] += 1
-        x, y, d = agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR]
+        x, y, d = state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR]
         a = actions[i]
         if a == LEFT:
             d = (d + 3) % 4
@@ -139,7 +142,12 @@ def _step_mazes(grids, agent, step_count, actions, ended, max_steps, rewards, fl
             elif obj == OBJ_DOOR:  # toggle: open ↔ closed (state 0 ↔ 1)
                 cells[i, fx, fy, 2] ^= 1
                 obs[i, fx, fy, 2] = cells[i, fx, fy, 2]
-        agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, d
+                # Its bit: the maze's doors come first in door_pos, so the first match is this door.
+                for k in range(door_pos.shape[1]):
+                    if door_pos[i, k, 0] == fx and door_pos[i, k, 1] == fy:
+                        state[i, OPEN_DOORS] ^= 1 << k
+                        break
+        state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR] = x, y, d
         obs[i, x, y, 0] = OBJ_AGENT
         obs[i, x, y, 1] = COLOR_RED
         obs[i, x, y, 2] = d
@@ -150,7 +158,7 @@ def _step_mazes(grids, agent, step_count, actions, ended, max_steps, rewards, fl
 
 
 @numba.njit(cache=True)
-def _load_mazes(cells, obs, agent, step_count, door_pos, num_doors, envs, which, start_obs, start, doors, n_doors):
+def _load_mazes(cells, obs, state, step_count, door_pos, num_doors, envs, which, start_obs, start, doors, n_doors):
     """Put maze envs[j] in the start state of maze which[j] of the tables after them.
 
     start_obs uint8[K, W, W, 3]: each maze's start state, agent drawn in;
@@ -168,11 +176,15 @@ def _load_mazes(cells, obs, agent, step_count, door_pos, num_doors, envs, which,
         for q in range(size):
             flat_obs[i, q] = flat_cells[i, q] = flat_start[m, q]
         cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
-        agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, start[m, 2]
+        state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR] = x, y, start[m, 2]
         step_count[i] = 0
         num_doors[i] = n_doors[m]
+        open_doors = 0
         for k in range(doors.shape[1]):
             door_pos[i, k, 0], door_pos[i, k, 1] = doors[m, k, 0], doors[m, k, 1]
+            if k < n_doors[m] and start_obs[m, doors[m, k, 0], doors[m, k, 1], 2] == DOOR_OPEN:
+                open_doors |= 1 << k
+        state[i, OPEN_DOORS] = open_doors
 
 
 @numba.njit(cache=True)
@@ -196,7 +208,7 @@ def _encode_layout(enc, rooms, doors, door_colors, goal_x, goal_y, sx, sy, sd):
 
 
 @numba.njit(cache=True)
-def _load_layouts(cells, obs, agent, step_count, door_pos, num_doors, envs, rooms, doors, colors, pose):
+def _load_layouts(cells, obs, state, step_count, door_pos, num_doors, envs, rooms, doors, colors, pose):
     """Put maze envs[j] in the start state of the layout in row envs[j] of the tables after them.
 
     The tables are `layout_kernel.draw_layout`'s four arrays with a leading env axis.
@@ -210,21 +222,10 @@ def _load_layouts(cells, obs, agent, step_count, door_pos, num_doors, envs, room
         )
         cells[i] = obs[i]
         cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
-        agent[i, AGENT_X], agent[i, AGENT_Y], agent[i, AGENT_DIR] = x, y, d
+        state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR], state[i, OPEN_DOORS] = x, y, d, 0  # doors shut
         step_count[i] = 0
         num_doors[i] = r - 1
         door_pos[i] = doors[i]
-
-
-@numba.njit(cache=True)
-def _door_masks(cells, door_pos, num_doors, out):
-    """out[i] = bit k set where door k of maze i is open."""
-    for i in range(cells.shape[0]):
-        m = 0
-        for k in range(num_doors[i]):
-            if cells[i, door_pos[i, k, 0], door_pos[i, k, 1], 2] == DOOR_OPEN:
-                m |= 1 << k
-        out[i] = m
 
 
 class MazeBatch:
@@ -240,10 +241,11 @@ class MazeBatch:
         #: cells and obs in one array (one kernel argument); `cells` and `obs` are views of it.
         self.grids = np.zeros((2, n, w, w, 3), dtype=np.uint8)
         self.cells, self.obs = self.grids[CELLS], self.grids[OBS]
-        #: (x, y, direction) per maze; `pos` and `direction` are views of it.
-        self.agent = np.zeros((n, 3), dtype=np.int64)
-        self.pos = self.agent[:, AGENT_X : AGENT_Y + 1]
-        self.direction = self.agent[:, AGENT_DIR]
+        #: (x, y, direction, open doors) per maze; `pos`, `direction` and `open_doors` are views of it.
+        self.state = np.zeros((n, 4), dtype=np.int64)
+        self.pos = self.state[:, AGENT_X : AGENT_Y + 1]
+        self.direction = self.state[:, AGENT_DIR]
+        self.open_doors = self.state[:, OPEN_DOORS]
         self.step_count = np.zeros(n, dtype=np.int64)
         self.door_pos = np.zeros((n, MAX_DOORS, 2), dtype=np.int64)
         self.num_doors = np.zeros(n, dtype=np.int64)
@@ -251,14 +253,14 @@ class MazeBatch:
     def load(self, envs: np.ndarray, which: np.ndarray, start_obs, start, doors, num_doors) -> None:
         """Put mazes envs in the start states which of the tables (see `_load_mazes`)."""
         _load_mazes(
-            self.cells, self.obs, self.agent, self.step_count, self.door_pos, self.num_doors,
+            self.cells, self.obs, self.state, self.step_count, self.door_pos, self.num_doors,
             envs, which, start_obs, start, doors, num_doors,
         )  # fmt: skip
 
     def load_layouts(self, envs: np.ndarray, rooms, doors, colors, pose) -> None:
         """Put mazes envs in the start states of the layouts in their rows of the tables (`_load_layouts`)."""
         _load_layouts(
-            self.cells, self.obs, self.agent, self.step_count, self.door_pos, self.num_doors,
+            self.cells, self.obs, self.state, self.step_count, self.door_pos, self.num_doors,
             envs, rooms, doors, colors, pose,
         )  # fmt: skip
 
@@ -277,17 +279,11 @@ class MazeBatch:
         ValueError on an unknown action, before any maze moves (minigrid raises too).
         """
         bad, num_ended = _step_mazes(
-            self.grids, self.agent, self.step_count, actions, ended, self.max_steps, rewards, flags
+            self.grids, self.state, self.step_count, self.door_pos, actions, ended, self.max_steps, rewards, flags
         )
         if bad >= 0:
             raise unknown_action(actions, bad)
         return num_ended
-
-    def door_masks(self) -> np.ndarray:
-        """int64[N]: which doors of each maze are open (bit k = door k)."""
-        out = np.empty(self.num_envs, dtype=np.int64)
-        _door_masks(self.cells, self.door_pos, self.num_doors, out)
-        return out
 
 
 def as_actions(actions, num_envs: int) -> np.ndarray:
