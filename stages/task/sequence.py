@@ -105,7 +105,7 @@ TABLE_BATCH = 64
 #: Columns of `MazeSequenceEnv.episode`, int64[N, 6].
 MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
 #: Rows of `MazeSequenceEnv._flags`, bool[3, N]: minigrid's terminated (the agent stepped onto its
-#: maze's goal) and truncated (unused: the task has its own time limit), as `MazeBatch.step` fills
+#: maze's goal) and truncated (unused: the task has its own time limit), as `_step_mazes` fills
 #: the first two; and the envs whose episode ended last step (the next one restarts them).
 GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
 #: A step's fresh outputs, packed (each array argument costs ~60 ns of dispatch): rows of

@@ -232,7 +232,7 @@ class MazeBatch:
     """The state of N mazes as arrays; the kernels above move and load them.
 
     Shared by the gymnasium vector env below and the maze-sequence task, which
-    differ only in where the next maze comes from.
+    differ only in where the next maze comes from; both step it with `_step_mazes`.
     """
 
     def __init__(self, num_envs: int, size: int, max_steps: int):
@@ -271,19 +271,6 @@ class MazeBatch:
             tables.append(np.zeros((i + 1, *a.shape), dtype=a.dtype))
             tables[-1][i] = a
         self.load_layouts(np.array([i]), *tables)
-
-    def step(self, actions: np.ndarray, ended: np.ndarray, rewards: np.ndarray, flags: np.ndarray) -> int:
-        """Step the mazes where not `ended` (see `_step_mazes`); returns how many ended.
-
-        rewards float64[N], flags bool[2, N] (terminated, truncated) are filled.
-        ValueError on an unknown action, before any maze moves (minigrid raises too).
-        """
-        bad, num_ended = _step_mazes(
-            self.grids, self.state, self.step_count, self.door_pos, actions, ended, self.max_steps, rewards, flags
-        )
-        if bad >= 0:
-            raise unknown_action(actions, bad)
-        return num_ended
 
 
 def as_actions(actions, num_envs: int) -> np.ndarray:
@@ -447,8 +434,12 @@ class BatchedRoomsMazeEnv(VectorEnv):
         # Fresh arrays each step, as SyncVectorEnv returns; terminated and truncated are rows of one.
         rewards, flags = np.empty(self.num_envs), np.empty((2, self.num_envs), dtype=np.bool_)
         # The envs just reset (_ended) stand still; _ended then marks those that end now.
-        self._num_ended = b.step(actions, self._ended, rewards, flags)
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and self._num_ended:
+        bad, self._num_ended = _step_mazes(
+            b.grids, b.state, b.step_count, b.door_pos, actions, self._ended, b.max_steps, rewards, flags
+        )
+        if bad >= 0:
+            raise unknown_action(actions, bad)
+        if self._num_ended and self.autoreset_mode == AutoresetMode.SAME_STEP:
             # Reset at once; the episode's last observation goes in info["final_obs"].
             ended = np.flatnonzero(self._ended)
             for i in ended.tolist():
