@@ -9,7 +9,7 @@ from stages.expert import MazeSolver
 from stages.records import read_frames, read_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
 from stages.task.cache import EMPTY, _lookup, state_keys
-from stages.task.sequence import TABLE_BATCH, start_room_states
+from stages.task.sequence import START_KEY, TABLE_BATCH, start_room_states
 from stages.world.maze import generate_layout
 
 
@@ -189,7 +189,7 @@ def test_encoder_runs_once_per_state(demo_dirs):
     twins = {key - key % 4 + d for key in seen for d in range(4)}
     rooms = {key for m in entered for key in start_room_states(seq, m)[0].tolist()}
     cached = set(env.cache.keys[env.cache.keys != EMPTY].tolist())
-    assert cached <= twins | rooms | set(seq.checkpoint_key.tolist()) | set(env._start_key.tolist())
+    assert cached <= twins | rooms | set(seq.checkpoint_key.tolist()) | set(env._start[:, START_KEY].tolist())
     assert enc.frames - after_checkpoints == len(cached) - len(set(seq.checkpoint_key.tolist()))
     assert enc.frames - half < half - after_checkpoints
     assert enc.calls < 3000

@@ -62,6 +62,7 @@ from stages.world.batched import (
     NUM_ACTIONS,
     OBS,
     OPEN_DOORS,
+    STEP_COUNT,
     MazeBatch,
     _load_mazes,
     _step_mazes,
@@ -113,6 +114,8 @@ GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
 REWARD, MEAN_STEPS = range(2)
 MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS = range(5)
 OUT_TERMINATED, OUT_TRUNCATED, OUT_ENDED = range(3)
+#: The column of `MazeSequenceEnv._start` after `_load_mazes`'s four: the start state's cache key.
+START_KEY = 4
 
 
 @numba.njit(cache=True, inline="always")
@@ -130,7 +133,7 @@ def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
 
 @depends_on(slot)
 @numba.njit(cache=True)
-def _visit(episode, flags, num_mazes, start_key, start_obs, grids, state, table, visit, miss_keys, miss_frames):
+def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, visit, miss_keys, miss_frames):
     """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
     its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames
     (room for 5 per env). Returns how many.
@@ -149,7 +152,7 @@ def _visit(episode, flags, num_mazes, start_key, start_obs, grids, state, table,
             continue
         m = episode[i, MAZE]
         if flags[GOAL, i] and m + 1 < num_mazes:
-            visit[i, 1] = start_key[m + 1]
+            visit[i, 1] = start[m + 1, START_KEY]
             misses = _add_miss(table, visit[i, 1], start_obs[m + 1], miss_keys, miss_frames, misses)
         # `cache.state_keys` of the state now. Written out here, as is the cache probe: a helper
         # taking arrays costs two reference count updates per array and call (~5 µs a step over 64
@@ -169,7 +172,7 @@ def _visit(episode, flags, num_mazes, start_key, start_obs, grids, state, table,
 @depends_on(slot)
 @numba.njit(cache=True)
 def _settle(
-    episode, flags, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint,
+    episode, flags, state, visit, table, rows, store, checkpoint_emb, first_checkpoint,
     num_mazes, tau2, time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs, tabulated,
 ):  # fmt: skip
     """Rewards, pointers, hand-overs, time limit, infos and episode-end figures of one step, into the
@@ -198,7 +201,7 @@ def _settle(
                     r += goal_pay  # the agent stepped onto its maze's goal
                     progress = True
                     episode[i, SOLVED] += 1
-                    episode[i, SOLVED_STEPS] += step_count[i]
+                    episode[i, SOLVED_STEPS] += state[i, STEP_COUNT]
                     m = episode[i, MAZE] + 1
                     if m == num_mazes:
                         term = True
@@ -239,7 +242,7 @@ def _settle(
         out_i[MAX_CHECKPOINT, i] = episode[i, LAST_PAID] if done else -1
         out_f[MEAN_STEPS, i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
         out_i[INFO_MAZE, i], out_i[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
-        out_i[INFO_MAZE_STEPS, i] = 0 if loaded else step_count[i]  # a loaded maze starts at step 0
+        out_i[INFO_MAZE_STEPS, i] = 0 if loaded else state[i, STEP_COUNT]  # a loaded maze starts at step 0
     return k, fresh, ends
 
 
@@ -247,22 +250,17 @@ def _settle(
 @numba.njit(cache=True)
 def _finish(
     table, rows, store, out_f, out_i, out_b, goal_obs, grid,
-    grids, state, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
-    tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
-    tau2, time_limit, goal_pay, embedding,
+    grids, state, door_pos, episode, flags, visit, miss_keys, miss_frames, loads, tabulated, start, start_obs,
+    maze_doors, first_checkpoint, checkpoint_emb, num_mazes, tau2, time_limit, goal_pay, embedding,
 ):  # fmt: skip
     """`_settle`, the maze loads it asks for (after `_visit` read the old mazes' frames), and the
     observation into `grid`; returns `_settle`'s three counts. The arguments are `_step`'s."""
     k, fresh, ends = _settle(
-        episode, flags, step_count, visit, table, rows, store, checkpoint_emb, first_checkpoint, num_mazes, tau2,
+        episode, flags, state, visit, table, rows, store, checkpoint_emb, first_checkpoint, num_mazes, tau2,
         time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs, tabulated,
     )  # fmt: skip
     if k:  # maze hand-overs and restarts
-        cells, obs = grids[CELLS], grids[OBS]
-        _load_mazes(
-            cells, obs, state, step_count, door_pos, num_doors, loads[0, :k], loads[1, :k], start_obs, start,
-            maze_doors, maze_num_doors,
-        )  # fmt: skip
+        _load_mazes(grids[CELLS], grids[OBS], state, door_pos, loads[0, :k], loads[1, :k], start_obs, start, maze_doors)
     src, dst = grids[OBS].reshape(-1), grid.reshape(-1)  # a flat loop: numba's array assignment is slower
     for q in range(dst.shape[0]):
         dst[q] = src[q]
@@ -273,9 +271,8 @@ def _finish(
 @numba.njit(cache=True)
 def _step(
     actions, table, rows, store, out_f, out_i, out_b, goal_obs, grid,
-    grids, state, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
-    tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
-    tau2, time_limit, goal_pay, embedding,
+    grids, state, door_pos, episode, flags, visit, miss_keys, miss_frames, loads, tabulated, start, start_obs,
+    maze_doors, first_checkpoint, checkpoint_emb, num_mazes, tau2, time_limit, goal_pay, embedding,
 ):  # fmt: skip
     """One step of every env. The first nine arguments change from step to step (the cache's arrays
     when it grows); the rest are `MazeSequenceEnv._kernel_args`.
@@ -287,20 +284,18 @@ def _step(
     # Envs restarting their episode stand still. `_step_mazes` sets the ended flags in its `ended`
     # argument: a copy, so that flags[RESTART] stays the mask.
     ended = flags[RESTART].copy()
-    bad, _ = _step_mazes(grids, state, step_count, door_pos, actions, ended, NO_TRUNCATION, no_reward, flags[:2])
+    # minigrid's reward goes to the reward row, which `_settle` then fills with the task's.
+    bad, _ = _step_mazes(grids, state, door_pos, actions, ended, NO_TRUNCATION, out_f[REWARD], flags[:2])
     if bad >= 0:
         return bad, 0, 0, 0, 0
     if embedding:
-        misses = _visit(
-            episode, flags, num_mazes, start_key, start_obs, grids, state, table, visit, miss_keys, miss_frames
-        )
+        misses = _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, visit, miss_keys, miss_frames)
         if misses:
             return -1, misses, 0, 0, 0
     k, fresh, ends = _finish(
         table, rows, store, out_f, out_i, out_b, goal_obs, grid,
-        grids, state, step_count, door_pos, num_doors, no_reward, episode, flags, visit, miss_keys, miss_frames, loads,
-        tabulated, start_key, start_obs, start, maze_doors, maze_num_doors, first_checkpoint, checkpoint_emb, num_mazes,
-        tau2, time_limit, goal_pay, embedding,
+        grids, state, door_pos, episode, flags, visit, miss_keys, miss_frames, loads, tabulated, start, start_obs,
+        maze_doors, first_checkpoint, checkpoint_emb, num_mazes, tau2, time_limit, goal_pay, embedding,
     )  # fmt: skip
     return -1, 0, k, fresh, ends
 
@@ -480,16 +475,16 @@ class MazeSequenceEnv(VectorEnv):
         self._num_ended = 0  # episodes that ended on the last step
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
-        # Each maze's start state as `MazeBatch.load` (and `_load_mazes`) takes it, and as the cache keys it.
-        self._start = np.column_stack([sequence.start_pos, sequence.start_dir]).astype(np.int64)
+        # Each maze's start state as `MazeBatch.load` takes it (x, y, direction, number of doors), and
+        # as the cache keys it (column START_KEY).
         k = sequence.num_mazes
-        self._start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
+        start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
+        self._start = np.column_stack([sequence.start_pos, sequence.start_dir, sequence.num_doors, start_key])
         # Per-step scratch of the kernels.
         self._visit = np.empty((n, 2), dtype=np.int64)
         self._miss_keys = np.empty(5 * n, dtype=np.int64)
         self._miss_frames = np.empty((5 * n, w, w, 3), dtype=np.uint8)
         self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
-        self._no_reward = np.empty(n)  # minigrid's reward: the task has its own
         self._no_goal = np.empty((n, 1), np.float32)
         # Start rooms encoded (`_tabulate`); for sparse there is nothing to encode.
         self._tabulated = np.full(sequence.num_mazes, reward != "embedding", dtype=np.bool_)
@@ -501,9 +496,8 @@ class MazeSequenceEnv(VectorEnv):
         #: `_step`'s arguments after the per-step ones: arrays updated in place, tables, scalars.
         b = self.batch
         self._kernel_args = (
-            b.grids, b.state, b.step_count, b.door_pos, b.num_doors, self._no_reward, self.episode, self._flags,
-            self._visit, self._miss_keys, self._miss_frames, self._loads, self._tabulated, self._start_key,
-            sequence.start_obs, self._start, sequence.door_pos, sequence.num_doors, sequence.first_checkpoint,
+            b.grids, b.state, b.door_pos, self.episode, self._flags, self._visit, self._miss_keys, self._miss_frames,
+            self._loads, self._tabulated, self._start, sequence.start_obs, sequence.door_pos, sequence.first_checkpoint,
             self.checkpoint_emb, sequence.num_mazes, self._tau2, self.time_limit, self._goal_pay, reward == "embedding",
         )  # fmt: skip
 
@@ -557,7 +551,7 @@ class MazeSequenceEnv(VectorEnv):
                 raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
         envs = np.flatnonzero(mask)
         seq, first = self.seq, np.zeros(len(envs), dtype=np.int64)
-        self.batch.load(envs, first, seq.start_obs, self._start, seq.door_pos, seq.num_doors)
+        self.batch.load(envs, first, seq.start_obs, self._start, seq.door_pos)
         self._tabulate(np.zeros(1, dtype=np.int64))
         self.episode[envs] = 0
         self.last_paid[envs] = -1

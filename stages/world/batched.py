@@ -85,16 +85,18 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 # reference count update (~100 ns per maze and step, 5x the step itself).
 # (`_load_layouts` calls `_encode_layout` per maze, but only on resets.)
 
-#: Columns of `MazeBatch.state`, int64[N, 4]: the agent's cell and direction, and the doors open
-#: (bit k: door k, in the order of `MazeBatch.door_pos`), the state the expert and the task key on.
-AGENT_X, AGENT_Y, AGENT_DIR, OPEN_DOORS = 0, 1, 2, 3
+#: Columns of `MazeBatch.state`, int64[N, 6], the small integers of each maze in one kernel argument:
+#: the agent's cell and direction and the doors open (bit k: door k, in the order of
+#: `MazeBatch.door_pos`), the state the expert and the task key on; minigrid's step count; the
+#: maze's number of doors.
+AGENT_X, AGENT_Y, AGENT_DIR, OPEN_DOORS, STEP_COUNT, NUM_DOORS = range(6)
 #: Planes of `MazeBatch.grids` (cells, observations) and rows of the step's `flags`.
 CELLS, OBS = 0, 1
 TERMINATED, TRUNCATED = 0, 1
 
 
 @numba.njit(cache=True)
-def _step_mazes(grids, state, step_count, door_pos, actions, ended, max_steps, rewards, flags):
+def _step_mazes(grids, state, door_pos, actions, ended, max_steps, rewards, flags):
     """Step every maze i with ended[i] False (the others are being reset and stand still).
 
     grids uint8[2, N, W, W, 3]: grids[CELLS] the grid encoding without the
@@ -120,7 +122,8 @@ def _step_mazes(grids, state, step_count, door_pos, actions, ended, max_steps, r
         if ended[i]:
             rewards[i], terminated[i], truncated[i], ended[i] = 0.0, False, False, False
             continue
-        step_count[i] += 1
+        state[i, STEP_COUNT] += 1
+        steps = state[i, STEP_COUNT]
         x, y, d = state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR]
         a = actions[i]
         if a == LEFT:
@@ -138,7 +141,7 @@ def _step_mazes(grids, state, step_count, door_pos, actions, ended, max_steps, r
                     x, y = fx, fy
                 if obj == OBJ_GOAL:
                     term = True
-                    reward = 1.0 - 0.9 * (step_count[i] / max_steps)
+                    reward = 1.0 - 0.9 * (steps / max_steps)
             elif obj == OBJ_DOOR:  # toggle: open ↔ closed (state 0 ↔ 1)
                 cells[i, fx, fy, 2] ^= 1
                 obs[i, fx, fy, 2] = cells[i, fx, fy, 2]
@@ -151,18 +154,19 @@ def _step_mazes(grids, state, step_count, door_pos, actions, ended, max_steps, r
         obs[i, x, y, 0] = OBJ_AGENT
         obs[i, x, y, 1] = COLOR_RED
         obs[i, x, y, 2] = d
-        trunc = step_count[i] >= max_steps
+        trunc = steps >= max_steps
         rewards[i], terminated[i], truncated[i], ended[i] = reward, term, trunc, term or trunc
         num_ended += term or trunc
     return -1, num_ended
 
 
 @numba.njit(cache=True)
-def _load_mazes(cells, obs, state, step_count, door_pos, num_doors, envs, which, start_obs, start, doors, n_doors):
+def _load_mazes(cells, obs, state, door_pos, envs, which, start_obs, start, doors):
     """Put maze envs[j] in the start state of maze which[j] of the tables after them.
 
-    start_obs uint8[K, W, W, 3]: each maze's start state, agent drawn in;
-    start int64[K, 3]: the agent's (x, y, direction) there; doors int64[K, MAX_DOORS, 2].
+    start_obs uint8[K, W, W, 3]: each maze's start state, agent drawn in; start int64[K, ≥ 4]: the
+    agent's (x, y, direction) there and the maze's number of doors (later columns are the caller's);
+    doors int64[K, MAX_DOORS, 2].
     """
     # Flat rows and a plain loop: numba's `obs[i] = start_obs[m]` (a generic strided copy with an
     # overlap check) or nested loops take ~1.5 µs per maze, this ~0.2; the sequence task loads
@@ -177,12 +181,11 @@ def _load_mazes(cells, obs, state, step_count, door_pos, num_doors, envs, which,
             flat_obs[i, q] = flat_cells[i, q] = flat_start[m, q]
         cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
         state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR] = x, y, start[m, 2]
-        step_count[i] = 0
-        num_doors[i] = n_doors[m]
+        state[i, STEP_COUNT], state[i, NUM_DOORS] = 0, start[m, 3]
         open_doors = 0
         for k in range(doors.shape[1]):
             door_pos[i, k, 0], door_pos[i, k, 1] = doors[m, k, 0], doors[m, k, 1]
-            if k < n_doors[m] and start_obs[m, doors[m, k, 0], doors[m, k, 1], 2] == DOOR_OPEN:
+            if k < start[m, 3] and start_obs[m, doors[m, k, 0], doors[m, k, 1], 2] == DOOR_OPEN:
                 open_doors |= 1 << k
         state[i, OPEN_DOORS] = open_doors
 
@@ -208,7 +211,7 @@ def _encode_layout(enc, rooms, doors, door_colors, goal_x, goal_y, sx, sy, sd):
 
 
 @numba.njit(cache=True)
-def _load_layouts(cells, obs, state, step_count, door_pos, num_doors, envs, rooms, doors, colors, pose):
+def _load_layouts(cells, obs, state, door_pos, envs, rooms, doors, colors, pose):
     """Put maze envs[j] in the start state of the layout in row envs[j] of the tables after them.
 
     The tables are `layout_kernel.draw_layout`'s four arrays with a leading env axis.
@@ -222,9 +225,8 @@ def _load_layouts(cells, obs, state, step_count, door_pos, num_doors, envs, room
         )
         cells[i] = obs[i]
         cells[i, x, y, 0], cells[i, x, y, 1], cells[i, x, y, 2] = OBJ_EMPTY, 0, 0  # the start cell is floor
-        state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR], state[i, OPEN_DOORS] = x, y, d, 0  # doors shut
-        step_count[i] = 0
-        num_doors[i] = r - 1
+        state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR] = x, y, d
+        state[i, OPEN_DOORS], state[i, STEP_COUNT], state[i, NUM_DOORS] = 0, 0, r - 1  # its doors shut
         door_pos[i] = doors[i]
 
 
@@ -241,28 +243,21 @@ class MazeBatch:
         #: cells and obs in one array (one kernel argument); `cells` and `obs` are views of it.
         self.grids = np.zeros((2, n, w, w, 3), dtype=np.uint8)
         self.cells, self.obs = self.grids[CELLS], self.grids[OBS]
-        #: (x, y, direction, open doors) per maze; `pos`, `direction` and `open_doors` are views of it.
-        self.state = np.zeros((n, 4), dtype=np.int64)
+        #: Columns AGENT_X … NUM_DOORS per maze; `pos`, `direction`, `open_doors`, `step_count` and
+        #: `num_doors` are views of it.
+        self.state = np.zeros((n, 6), dtype=np.int64)
         self.pos = self.state[:, AGENT_X : AGENT_Y + 1]
-        self.direction = self.state[:, AGENT_DIR]
-        self.open_doors = self.state[:, OPEN_DOORS]
-        self.step_count = np.zeros(n, dtype=np.int64)
+        self.direction, self.open_doors = self.state[:, AGENT_DIR], self.state[:, OPEN_DOORS]
+        self.step_count, self.num_doors = self.state[:, STEP_COUNT], self.state[:, NUM_DOORS]
         self.door_pos = np.zeros((n, MAX_DOORS, 2), dtype=np.int64)
-        self.num_doors = np.zeros(n, dtype=np.int64)
 
-    def load(self, envs: np.ndarray, which: np.ndarray, start_obs, start, doors, num_doors) -> None:
+    def load(self, envs: np.ndarray, which: np.ndarray, start_obs, start, doors) -> None:
         """Put mazes envs in the start states which of the tables (see `_load_mazes`)."""
-        _load_mazes(
-            self.cells, self.obs, self.state, self.step_count, self.door_pos, self.num_doors,
-            envs, which, start_obs, start, doors, num_doors,
-        )  # fmt: skip
+        _load_mazes(self.cells, self.obs, self.state, self.door_pos, envs, which, start_obs, start, doors)
 
     def load_layouts(self, envs: np.ndarray, rooms, doors, colors, pose) -> None:
         """Put mazes envs in the start states of the layouts in their rows of the tables (`_load_layouts`)."""
-        _load_layouts(
-            self.cells, self.obs, self.state, self.step_count, self.door_pos, self.num_doors,
-            envs, rooms, doors, colors, pose,
-        )  # fmt: skip
+        _load_layouts(self.cells, self.obs, self.state, self.door_pos, envs, rooms, doors, colors, pose)
 
     def load_layout(self, i: int, layout: MazeLayout) -> None:
         """Put maze i in the start state of `layout`."""
@@ -435,7 +430,7 @@ class BatchedRoomsMazeEnv(VectorEnv):
         rewards, flags = np.empty(self.num_envs), np.empty((2, self.num_envs), dtype=np.bool_)
         # The envs just reset (_ended) stand still; _ended then marks those that end now.
         bad, self._num_ended = _step_mazes(
-            b.grids, b.state, b.step_count, b.door_pos, actions, self._ended, b.max_steps, rewards, flags
+            b.grids, b.state, b.door_pos, actions, self._ended, b.max_steps, rewards, flags
         )
         if bad >= 0:
             raise unknown_action(actions, bad)
