@@ -96,12 +96,13 @@ TABLE_BATCH = 64
 # goals, moves pointers, runs the time limit and fills the outputs, then the
 # maze loads it asks for and the observation copy. Otherwise Python encodes the
 # missing states in one batch and calls `_finish` itself. Numpy's many small
-# calls cost ~165 µs per step here; the kernel ~12 µs, of which ~2 µs is
-# numba's dispatch (~60 ns an array argument) and ~4 µs the two fresh
-# observation arrays. The kernels call each other once per step, not per env
-# (a call passes every array with a reference count update), and
-# `jit.depends_on` recompiles them when a kernel of another file they compile
-# in (`cache.slot`, `batched.py`'s) is edited.
+# calls cost ~165 µs per step here; the kernel ~11 µs over 64 envs, of which
+# ~1.7 µs is numba's dispatch (~60 ns an array argument, hence the packed
+# arrays) and ~3 µs filling the two fresh observation arrays (113 KB). The
+# kernels call each other once per step, not per env (a call passes every array
+# with a reference count update), and `jit.depends_on` recompiles them when a
+# kernel of another file they compile in (`cache.slot`, `batched.py`'s) is
+# edited.
 
 #: Columns of `MazeSequenceEnv.episode`, int64[N, 6].
 MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)

@@ -108,8 +108,8 @@ def _step_mazes(grids, state, door_pos, actions, ended, max_steps, rewards, flag
     ended[i] = terminated[i] or truncated[i]. Returns (the index of the first
     unknown action, checked before any maze moves, or -1; the number of mazes
     that ended). One call does what five numpy calls would (~0.5 µs each, while
-    the step itself is ~1 µs per 64 mazes); each array argument costs ~60 ns
-    of dispatch, hence the packed grids and flags.
+    the step itself is ~1.5 µs per 64 mazes); each array argument costs ~60 ns
+    of dispatch, hence the packed grids, state and flags.
     """
     cells, obs = grids[CELLS], grids[OBS]
     terminated, truncated = flags[TERMINATED], flags[TRUNCATED]
