@@ -7,7 +7,8 @@ is noisy). Long runs belong here, not in the test suite.
     pairs   seconds to sample, label (oracle) and write 700k pairs of a 16×16 ×10 000 video
     env     steps/s: minigrid (sync, 64 envs) vs the batched env (64, 1024 envs), and the
             maze-sequence task with the embedding reward (64 envs) over a PPO run's 6 M steps
-            from a fresh env (encoder calls included), on 16×16 mazes
+            from a fresh env (encoder calls included; a small conv encoder, then the TDC
+            network), on 16×16 mazes
     encoder training pairs/s of the TDC, 8×8 and 16×16: plain fp32 eager loop vs the stage's
             runtime (bf16 autocast, channels-last, ...), same network, same run
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +80,9 @@ def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
 
 
 def random_conv_encoder(dim: int = 256):
-    """A stand-in for the TDC/VAE encoder at its scale (random weights): uint8[N,W,W,3] → unit float32[N, dim]."""
+    """A small conv net with random weights: uint8[N,W,W,3] → unit float32[N, dim]. ~0.06 ms a frame
+    and ~0.25 ms a call on one thread, a quarter of the TDC trunk's cost: with it the task's figure is
+    the environment's own."""
     import torch
     from torch import nn
 
@@ -99,8 +103,40 @@ def random_conv_encoder(dim: int = 256):
     return encode
 
 
+def tdc_network_encoder(params, grid_size: int = 16):
+    """The stage's TDC network (params.tdc, random weights), as `embed` runs a trained one."""
+    import torch
+
+    from stages.encoders.files import Encoder, for_inference
+    from stages.encoders.networks import NetConfig, build_network
+
+    t = params.tdc
+    cfg = NetConfig("tdc", grid_size, t.channels, t.embedding_dim, t.downsample, classes=len(params.pairs.buckets))
+    torch.manual_seed(0)
+    device = torch.device("cpu")
+    return Encoder(Path("(random TDC weights)"), cfg, for_inference(build_network(cfg), device), device, {})
+
+
 #: The paper's PPO budget per run, in env steps: the sequence task's long-run figure covers one.
 PPO_STEPS = 6_000_000
+
+
+def _time_task(make_task, actions, chunks: int, seed: int) -> tuple[list[float], int, int]:
+    """Seconds per chunk of a fresh task env over `chunks` draws of `actions()`, its reset in the first;
+    and the frames encoded in the first chunk and in all."""
+    env = make_task()  # fresh: its cache holds the checkpoints only
+    spent, cold = [], 0
+    for c in range(chunks):
+        a = actions()  # drawn outside the timing
+        t = time.perf_counter()
+        if c == 0:
+            env.reset(seed=seed)  # timed: it encodes maze 0's start room
+        for row in a:
+            env.step(row)
+        spent.append(time.perf_counter() - t)
+        if c == 0:
+            cold = env.cache.frames_encoded
+    return spent, cold, env.cache.frames_encoded
 
 
 def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
@@ -109,7 +145,8 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
     The sequence task's encoder runs once per distinct state, so its cost is up
     front: a fresh task env is timed over the paper's PPO budget (`PPO_STEPS`),
     its reset and every encoder call included, and over the first 3 000 steps
-    of that run (cold cache) and the rest (warm) apart.
+    of that run (cold cache) and the rest (warm) apart. Twice: with a cheap
+    conv encoder (the environment's own speed) and with the TDC network.
     """
     import gymnasium
     import torch
@@ -133,44 +170,38 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
     if not demos.exists():
         raise SystemExit(f"{demos} missing: run `dvc repro demos@{dataset_name}` first")
     sequence = MazeSequence.from_demos(demos, 16, params.checkpoint_every)
-    encoder = random_conv_encoder()
-
-    def make_task():
-        t = params.task
-        return MazeSequenceEnv(sequence, n, "embedding", encoder, t.tau, t.time_limit, t.goal_reward, t.embed_batch)
-
+    encoders = {"small conv encoder": random_conv_encoder(), "TDC network": tdc_network_encoder(params)}
+    t = params.task
+    task_args = (t.tau, t.time_limit, t.goal_reward, t.embed_batch)
     chunks = -(-PPO_STEPS // (chunk * n))  # timed apart, their actions drawn outside the timing
-    task_labels = (
-        f"sequence task, embedding reward, 64 envs, {chunks * chunk * n / 1e6:.1f} M steps from a fresh env",
-        f"  of which the first {chunk * n:,} (cold cache)",
-        "  and the rest (warm cache)",
-    )
-    rates: dict[str, list[float]] = {k: [] for k in (*runs, *task_labels)}
-    encoded_cold, encoded_all = [], []
+    total = chunks * chunk * n
+    # Rows of the table: (label, steps/s of each repeat).
+    rates: dict[str, list[float]] = {label: [] for label in runs}
+    task_rows = {
+        e: (
+            f"sequence task, embedding reward, {e}: {total / 1e6:.1f} M steps",
+            f"  {e}: the first {chunk * n:,} (cold cache)",
+            f"  {e}: the rest (warm cache)",
+        )
+        for e in encoders
+    }
+    rates.update({label: [] for labels in task_rows.values() for label in labels})
+    encoded: dict[str, list[tuple[int, int]]] = {e: [] for e in encoders}
     for r in range(repeats):
         for label, (make, envs, steps) in runs.items():
             env = make()
             env.reset(seed=seed)  # built and warmed outside the timing (numba compiles or loads its cache)
             env.step(np.zeros(envs, dtype=np.int64))
             rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, envs)), seed + r))
-        make_task().step(np.zeros(n, dtype=np.int64))  # compiles the task's kernels (or loads them)
-        env = make_task()  # fresh: its cache holds the checkpoints only
-        spent = []  # seconds per chunk
-        for c in range(chunks):
-            actions = rng.integers(0, 7, size=(chunk, n))
-            t = time.perf_counter()
-            if c == 0:
-                env.reset(seed=seed + r)  # timed: it encodes maze 0's start room
-            for a in actions:
-                env.step(a)
-            spent.append(time.perf_counter() - t)
-            if c == 0:
-                encoded_cold.append(env.cache.frames_encoded)
-        encoded_all.append(env.cache.frames_encoded)
-        total = chunks * chunk * n
-        rates[task_labels[0]].append(total / sum(spent))
-        rates[task_labels[1]].append(chunk * n / spent[0])
-        rates[task_labels[2]].append((total - chunk * n) / sum(spent[1:]))
+        for e, encoder in encoders.items():
+            make_task = partial(MazeSequenceEnv, sequence, n, "embedding", encoder, *task_args)
+            make_task().step(np.zeros(n, dtype=np.int64))  # compiles the task's kernels (or loads them)
+            spent, cold, frames = _time_task(make_task, lambda: rng.integers(0, 7, size=(chunk, n)), chunks, seed + r)
+            all_steps, first, rest = task_rows[e]
+            rates[all_steps].append(total / sum(spent))
+            rates[first].append(chunk * n / spent[0])
+            rates[rest].append((total - chunk * n) / sum(spent[1:]))
+            encoded[e].append((cold, frames))
     ref = statistics.median(rates["reference sync, 64 envs"])
     print(f"env benchmark, 16x16 mazes (reset seed {seed}: the same first 64 mazes), random actions, {repeats} repeats")
     for label, xs in rates.items():
@@ -178,10 +209,11 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
         each = ", ".join(f"{x:,.0f}" for x in xs)
         print(f"  {label:62s} {med:12,.0f} steps/s median ({med / ref:7.1f}x reference)  [{each}]")
     print(
-        f"  sequence task: {dataset_name}, checkpoint_every={params.checkpoint_every}, {sequence.num_checkpoints} "
-        f"checkpoints; random-weight conv encoder (256-d); states encoded per run: {encoded_all}, "
-        f"of which in the first {chunk} steps: {encoded_cold}"
+        f"  sequence task: 64 envs, {dataset_name}, checkpoint_every={params.checkpoint_every}, "
+        f"{sequence.num_checkpoints} checkpoints, a fresh env per run; the encoders' weights are random"
     )
+    for e, counts in encoded.items():
+        print(f"  states encoded per run with the {e} (in the first {chunk} steps, in all): {counts}")
 
 
 def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int) -> None:

@@ -184,7 +184,9 @@ def test_save_load_identical_embeddings(tmp_path):
         save_encoder(tmp_path / f"{cfg.kind}.pt", net, cfg, {"note": "test"})
         enc = load_encoder(tmp_path / f"{cfg.kind}.pt")
         assert enc.config == cfg and enc.info == {"note": "test"}
-        assert np.array_equal(embed(enc, obs), direct)
+        # The loaded network convolves with oneDNN's direct kernel, training's with unrolled
+        # matmuls (`files.load_encoder`): the same function, up to float rounding.
+        assert np.allclose(embed(enc, obs), direct, atol=1e-5)
 
 
 def test_same_seed_same_weights_and_resume(videos, tmp_path):

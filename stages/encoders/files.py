@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from stages.atomic import atomic_path
-from stages.encoders.networks import CHANNEL_NAMES, VOCAB, NetConfig, build_network
+from stages.encoders.networks import CHANNEL_NAMES, VOCAB, Conv3x3, NetConfig, build_network
 from stages.encoders.train import resolve_device
 
 FORMAT, VERSION = "tdc-maze-encoder", 1
@@ -85,7 +85,22 @@ def load_encoder(path: str | Path, device: str = "auto") -> Encoder:
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise EncoderFileError(f"{path}: encoder file does not rebuild its network ({e})") from e
     dev = resolve_device(device)
-    return Encoder(path, cfg, network.to(dev).eval(), dev, payload.get("info", {}))
+    return Encoder(path, cfg, for_inference(network, dev), dev, payload.get("info", {}))
+
+
+def for_inference(network: torch.nn.Module, device: torch.device) -> torch.nn.Module:
+    """The network as `embed` runs it: in eval mode, on `device`, with direct convolutions.
+
+    The unrolled-matmul convolutions (`networks.Conv3x3(dense=True)`) pay off in
+    training's backward; without one, oneDNN's direct kernel is faster at every
+    batch size, as the unrolled matrix is rebuilt on each call (16×16 TDC, one
+    thread: 4 frames 2.1 ms against 7.5, 1024 frames 307 ms against 326). The
+    same function, up to float rounding.
+    """
+    for module in network.modules():
+        if isinstance(module, Conv3x3):
+            module.dense = False
+    return network.to(device).eval()
 
 
 def check_observations(obs: np.ndarray, grid_size: int, where: str) -> np.ndarray:
