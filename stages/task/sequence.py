@@ -490,16 +490,18 @@ class MazeSequenceEnv(VectorEnv):
         # Start rooms encoded (`_tabulate`); for sparse there is nothing to encode.
         self._tabulated = np.full(sequence.num_mazes, reward != "embedding", dtype=np.bool_)
         self._tau2 = self.tau * self.tau
+        self._embedding = reward == "embedding"
         self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
         if reward != "embedding":  # the kernels take arrays of the right types either way
             self.checkpoint_emb = np.zeros((1, 1), np.float32)
             self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
+        self._grid_shape, self._goal_shape = (n, w, w, 3), (n, self.checkpoint_emb.shape[1])  # the step's outputs
         #: `_step`'s arguments after the per-step ones: arrays updated in place, tables, scalars.
         b = self.batch
         self._kernel_args = (
             b.grids, b.state, b.door_pos, self.episode, self._flags, self._visit, self._miss_keys, self._miss_frames,
             self._loads, self._tabulated, self._start, sequence.start_obs, sequence.door_pos, sequence.first_checkpoint,
-            self.checkpoint_emb, sequence.num_mazes, self._tau2, self.time_limit, self._goal_pay, reward == "embedding",
+            self.checkpoint_emb, sequence.num_mazes, self._tau2, self.time_limit, self._goal_pay, self._embedding,
         )  # fmt: skip
 
     def _embed_checkpoints(self, encoder: Encoder, embed_batch: int) -> np.ndarray:
@@ -565,11 +567,11 @@ class MazeSequenceEnv(VectorEnv):
 
     def step(self, actions):
         actions = as_actions(actions, self.num_envs)
-        n, c, embedding = self.num_envs, self.cache, self.reward_kind == "embedding"
+        n, c, embedding = self.num_envs, self.cache, self._embedding
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
         out_f, out_i, out_b = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
-        grid = np.empty_like(self.batch.obs)
-        goal = np.empty((n, self.checkpoint_emb.shape[1]), np.float32) if embedding else self._no_goal
+        grid = np.empty(self._grid_shape, np.uint8)
+        goal = np.empty(self._goal_shape, np.float32) if embedding else self._no_goal
         bad, misses, loads, fresh, self._num_ended = _step(
             actions, c.keys, c.rows, c.store, out_f, out_i, out_b, goal, grid, *self._kernel_args
         )
