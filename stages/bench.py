@@ -81,8 +81,8 @@ def _steps_per_second(env, actions: np.ndarray, seed: int) -> float:
 
 def random_conv_encoder(dim: int = 256):
     """A small conv net with random weights: uint8[N,W,W,3] → unit float32[N, dim]. ~0.06 ms a frame
-    and ~0.25 ms a call on one thread, a quarter of the TDC trunk's cost: with it the task's figure is
-    the environment's own."""
+    and ~0.25 ms a call on one thread, under a third of the TDC trunk's cost: with it the task's
+    figure is mostly the environment's own."""
     import torch
     from torch import nn
 

@@ -14,16 +14,14 @@ import os
 
 
 def _stamp_holder(kernel):
-    """The object holding a cached kernel's source stamp (numba 0.68's `IndexDataCacheFile`)."""
+    """The object holding a cached kernel's source stamp (numba 0.68's `IndexDataCacheFile`), or None."""
     holder = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
-    if holder is None or not hasattr(holder, "_source_stamp"):
-        raise TypeError(f"{kernel!r} is not a numba kernel compiled with cache=True (or numba's cache changed)")
-    return holder
+    return holder if hasattr(holder, "_source_stamp") else None
 
 
 def _stamp(kernel):
-    holder = getattr(getattr(kernel, "_cache", None), "_cache_file", None)
-    if holder is not None and hasattr(holder, "_source_stamp"):
+    holder = _stamp_holder(kernel)
+    if holder is not None:
         return holder._source_stamp
     st = os.stat(inspect.getsourcefile(getattr(kernel, "py_func", kernel)))  # a kernel without a cache
     return st.st_mtime, st.st_size
@@ -36,6 +34,8 @@ def depends_on(*kernels):
         if not hasattr(kernel, "py_func"):  # NUMBA_DISABLE_JIT: a plain function, nothing cached
             return kernel
         holder = _stamp_holder(kernel)
+        if holder is None:
+            raise TypeError(f"{kernel!r} is not a numba kernel compiled with cache=True (or numba's cache changed)")
         holder._source_stamp = (holder._source_stamp, *(_stamp(k) for k in kernels))
         return kernel
 
