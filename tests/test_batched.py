@@ -160,8 +160,10 @@ def test_make_vec_defaults_to_batched_and_spaces_match():
 def test_bad_actions_and_arguments():
     env = BatchedRoomsMazeEnv(num_envs=2, size=8)
     env.reset(seed=0)
+    before = env.batch.state.copy(), env.batch.grids.copy()
     with pytest.raises(ValueError, match="Unknown action: 7"):
-        env.step(np.array([0, 7]))
+        env.step(np.array([2, 7]))
+    assert np.array_equal(env.batch.state, before[0]) and np.array_equal(env.batch.grids, before[1])  # none moved
     with pytest.raises(ValueError, match="actions must be 2 integers"):
         env.step(np.array([0, 1, 2]))
     with pytest.raises(ValueError, match="num_envs must be a positive integer"):

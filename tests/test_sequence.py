@@ -264,10 +264,12 @@ def test_bad_input_names_the_value(demo_dirs, tmp_path):
         MazeSequenceEnv(seq, 1, "embedding", lambda f: np.zeros(len(f), np.float32))
     with pytest.raises(ValueError, match="non-finite"):
         MazeSequenceEnv(seq, 1, "embedding", lambda f: np.full((len(f), 4), np.nan, np.float32))
-    env = MazeSequenceEnv(seq, 1, "sparse")
+    env = MazeSequenceEnv(seq, 2, "embedding", enc)
     env.reset()
+    before = env.batch.state.copy(), env.episode.copy()
     with pytest.raises(ValueError, match="Unknown action: 9"):
-        env.step(np.array([9]))
+        env.step(np.array([2, 9]))
+    assert np.array_equal(env.batch.state, before[0]) and np.array_equal(env.episode, before[1])  # none moved
 
 
 def test_task_params_reject_bad_values():
