@@ -28,10 +28,11 @@ goal = float32[d] the next checkpoint's embedding, zeros once none is left);
 calls: the first time an agent enters a maze, every state of its start room
 (doors closed, the agent anywhere it can walk, any direction) is encoded at
 once, in batches of `TABLE_BATCH`; later a new state is encoded with its three
-turned twins. An encoder call has a fixed cost (~0.7 ms for the bench's
-encoder, next to ~0.09 ms a frame), and a learning agent starts near random:
-the bench's random agents visit most of the start room in the first few
-hundred steps (~120 of its cells, in ~110 calls without the table).
+turned twins. An encoder call has a fixed cost, next to its cost a frame
+(the TDC network on one thread: ~0.9 ms and ~0.2 ms; the bench's small conv
+encoder ~0.25 and ~0.06 ms), and a learning agent starts near random: the
+bench's random agents visit most of the start room in the first few hundred
+steps (~120 of its cells, in ~110 calls without the table).
 
 info (gymnasium vector style, a `_key` mask beside each key):
     every step   maze (index in the video), checkpoint (last checkpoint paid, −1 none),
@@ -82,8 +83,9 @@ from stages.world.maze import (
 
 REWARDS = ("sparse", "embedding")
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
-#: Frames per encoder call when a start room is tabulated: the bench's conv encoder costs ~0.1 ms
-#: a frame in batches of 64, ~0.17 in batches of 1024 (its activations outgrow the caches).
+#: Frames per encoder call when a start room is tabulated: a frame costs the least from batches of
+#: ~64 on (~0.2 ms for the TDC network, ~0.06 for the bench's small conv encoder, one thread); by
+#: 512 the activations outgrow the caches (~0.3 and ~0.08 ms).
 TABLE_BATCH = 64
 
 
@@ -141,8 +143,8 @@ def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, vis
 
     A new state brings its three turned twins along (same cell and doors, the other directions; the
     key's last digit, the frame's agent cell): an agent turns often, and one encoder call of four
-    frames costs far less than the calls they would otherwise take (~0.7 ms each plus ~0.09 ms a frame
-    for the bench's encoder).
+    frames costs far less than the calls they would otherwise take (TDC network: ~2 ms for four
+    frames, ~1.1 ms for one).
     """
     obs = grids[OBS]
     size = obs.shape[1]
