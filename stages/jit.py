@@ -1,16 +1,18 @@
 """numba's on-disk cache, told which other files a cached kernel compiles in.
 
-numba stamps a cached kernel with its own source file only (mtime and size),
-so a kernel that calls kernels of another module would go on running their old
-machine code from the cache after that module is edited. `depends_on` adds the
-stamps of the called kernels (theirs extended the same way, so it is
-transitive), and an edit to any of those files recompiles the kernel.
+numba stamps a cached kernel with its own source file only (numba 0.68: a
+SHA-256 of its contents), so a kernel that calls kernels of another module
+would go on running their old machine code from the cache after that module is
+edited. `depends_on` adds the stamps of the called kernels (theirs extended the
+same way, so it is transitive), and an edit to any of those files recompiles
+the kernel.
 """
 
 from __future__ import annotations
 
+import hashlib
 import inspect
-import os
+from pathlib import Path
 
 
 def _stamp_holder(kernel):
@@ -23,8 +25,8 @@ def _stamp(kernel):
     holder = _stamp_holder(kernel)
     if holder is not None:
         return holder._source_stamp
-    st = os.stat(inspect.getsourcefile(getattr(kernel, "py_func", kernel)))  # a kernel without a cache
-    return st.st_mtime, st.st_size
+    source = inspect.getsourcefile(getattr(kernel, "py_func", kernel))  # a kernel without a cache
+    return hashlib.sha256(Path(source).read_bytes()).digest()
 
 
 def depends_on(*kernels):
