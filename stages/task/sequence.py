@@ -138,8 +138,9 @@ def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
 @numba.njit(cache=True)
 def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, visit, miss_keys, miss_frames):
     """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
-    its goal), EMPTY where none; the distinct keys the cache `table` lacks go to miss_keys/miss_frames
-    (room for 5 per env). Returns how many.
+    its goal, EMPTY where none; the first one's slot in `table`, so that `_settle` need not probe
+    again); the distinct keys the table lacks go to miss_keys/miss_frames (room for 5 per env).
+    Returns how many.
 
     A new state brings its three turned twins along (same cell and doors, the other directions; the
     key's last digit, the frame's agent cell): an agent turns often, and one encoder call of four
@@ -162,8 +163,9 @@ def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, vis
         # envs), inline or not; `_add_miss` only runs on the rare misses.
         x, y, d = state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR]
         key = (((m * 64 + state[i, OPEN_DOORS]) * size + y) * size + x) * 4 + d
-        visit[i, 0] = key
-        if table[slot(table, key)] != key:  # a new state: queue it with its turned twins
+        h = slot(table, key)
+        visit[i, 0], visit[i, 2] = key, h
+        if table[h] != key:  # a new state: queue it with its turned twins
             for turn in range(4):
                 before = misses
                 misses = _add_miss(table, key - d + (d + turn) % 4, obs[i], miss_keys, miss_frames, misses)
@@ -218,7 +220,10 @@ def _settle(
                 p, key = episode[i, POINTER], visit[i, v]
                 if not embedding or key == EMPTY or p >= num_checkpoints:
                     continue
-                row = rows[slot(table, key)]
+                h = visit[i, 2] if v == 0 else slot(table, key)
+                if table[h] != key:  # a state that was new: encoded since, its slot changed (or the table grew)
+                    h = slot(table, key)
+                row = rows[h]
                 d2 = 0.0
                 for c in range(store.shape[1]):
                     diff = store[row, c] - checkpoint_emb[p, c]
@@ -484,7 +489,7 @@ class MazeSequenceEnv(VectorEnv):
         start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
         self._start = np.column_stack([sequence.start_pos, sequence.start_dir, sequence.num_doors, start_key])
         # Per-step scratch of the kernels.
-        self._visit = np.empty((n, 2), dtype=np.int64)
+        self._visit = np.empty((n, 3), dtype=np.int64)
         self._miss_keys = np.empty(5 * n, dtype=np.int64)
         self._miss_frames = np.empty((5 * n, w, w, 3), dtype=np.uint8)
         self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
