@@ -184,8 +184,9 @@ def test_save_load_identical_embeddings(tmp_path):
         save_encoder(tmp_path / f"{cfg.kind}.pt", net, cfg, {"note": "test"})
         enc = load_encoder(tmp_path / f"{cfg.kind}.pt")
         assert enc.config == cfg and enc.info == {"note": "test"}
-        # The loaded network convolves with oneDNN's direct kernel, training's with unrolled
-        # matmuls (`files.load_encoder`): the same function, up to float rounding.
+        # The loaded network convolves with oneDNN's direct kernel, its batch norms folded into the
+        # convolutions (`files.for_inference`): the same function, up to float rounding.
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in enc.network.modules())
         assert np.allclose(embed(enc, obs), direct, atol=1e-5)
 
 

@@ -45,7 +45,8 @@ def save_encoder(path: str | Path, model: torch.nn.Module, cfg: NetConfig, info:
 
 @dataclass
 class Encoder:
-    """A loaded encoder: the network in eval mode and where it came from. Call it to embed."""
+    """A loaded encoder: the network, made for inference (`for_inference`), and where it came from.
+    Call it to embed. To train further, rebuild the network from the file's config and weights."""
 
     path: Path
     config: NetConfig
@@ -89,18 +90,37 @@ def load_encoder(path: str | Path, device: str = "auto") -> Encoder:
 
 
 def for_inference(network: torch.nn.Module, device: torch.device) -> torch.nn.Module:
-    """The network as `embed` runs it: in eval mode, on `device`, with direct convolutions.
+    """The network as `embed` runs it: in eval mode, on `device`, the same function up to float
+    rounding, computed faster.
 
-    The unrolled-matmul convolutions (`networks.Conv3x3(dense=True)`) pay off in
-    training's backward; without one, oneDNN's direct kernel is faster at every
-    batch size, as the unrolled matrix is rebuilt on each call (16×16 TDC, one
-    thread: 4 frames 2.1 ms against 7.5, 1024 frames 307 ms against 326). The
-    same function, up to float rounding.
+    - Direct convolutions: the unrolled-matmul ones (`networks.Conv3x3(dense=True)`)
+      pay off in training's backward; without one, oneDNN's direct kernel is faster
+      at every batch size, as the unrolled matrix is rebuilt on each call (16×16
+      TDC, one thread: 4 frames 2.1 ms against 7.5, 1024 frames 307 ms against 326).
+    - Each batch norm folded into the convolution before it (in eval mode it is
+      an affine map per channel): ~8 % less time.
     """
+    network.eval()
     for module in network.modules():
         if isinstance(module, Conv3x3):
             module.dense = False
-    return network.to(device).eval()
+        children = list(module.named_children())
+        for (_, conv), (name, norm) in zip(children, children[1:]):
+            if isinstance(conv, Conv3x3) and isinstance(norm, torch.nn.BatchNorm2d):
+                _fold_batch_norm(conv, norm)
+                setattr(module, name, torch.nn.Identity())
+    return network.to(device)
+
+
+@torch.no_grad()
+def _fold_batch_norm(conv: Conv3x3, norm: torch.nn.BatchNorm2d) -> None:
+    """conv ← norm ∘ conv: eval-mode batch norm is y·γ/√(var + ε) + (β − mean·γ/√(var + ε)) per channel."""
+    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+    shift = norm.bias - norm.running_mean * scale
+    if conv.bias is not None:
+        shift = shift + conv.bias * scale
+    conv.weight.mul_(scale.view(-1, 1, 1, 1))
+    conv.bias = torch.nn.Parameter(shift)
 
 
 def check_observations(obs: np.ndarray, grid_size: int, where: str) -> np.ndarray:

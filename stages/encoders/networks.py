@@ -207,7 +207,7 @@ class Trunk(nn.Module):
         # since the multi-hot is data: the largest-grid backward of the trunk is skipped.
         first = self.convs[0][0]
         weight = torch.einsum("ocyx,vc->ovyx", first.weight, self.embed.weight())  # [C/2, 21, 3, 3]
-        h = F.conv2d(self.embed.multi_hot(obs), weight, padding=1, stride=first.stride)
+        h = F.conv2d(self.embed.multi_hot(obs), weight, first.bias, padding=1, stride=first.stride)
         h = self.convs[0][1:](h)  # its batch norm and ReLU
         return self.fc(self.convs[1:](h).flatten(1))
 
