@@ -98,7 +98,9 @@ def for_inference(network: torch.nn.Module, device: torch.device) -> torch.nn.Mo
       at every batch size, as the unrolled matrix is rebuilt on each call (16×16
       TDC, one thread: 4 frames 2.1 ms against 7.5, 1024 frames 307 ms against 326).
     - Each batch norm folded into the convolution before it (in eval mode it is
-      an affine map per channel): ~8 % less time.
+      an affine map per channel): 9–15 % less time.
+    - Convolution weights channels-last, the layout of the trunk's activations:
+      ~10 % less time for a few frames, the same numbers.
     """
     network.eval()
     for module in network.modules():
@@ -109,7 +111,7 @@ def for_inference(network: torch.nn.Module, device: torch.device) -> torch.nn.Mo
             if isinstance(conv, Conv3x3) and isinstance(norm, torch.nn.BatchNorm2d):
                 _fold_batch_norm(conv, norm)
                 setattr(module, name, torch.nn.Identity())
-    return network.to(device)
+    return network.to(device, memory_format=torch.channels_last)
 
 
 @torch.no_grad()
