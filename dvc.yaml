@@ -41,8 +41,9 @@ stages:
   tdc:
     foreach: ${datasets}
     do:
-      # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine spinning
-      # threads starve each other (measured: 287 vs 1642 pairs/s with another job running).
+      # Idle OpenMP threads spin through a training step's many small ops (16×16: ~10 % more
+      # pairs/s). With other heavy work on the cores set PASSIVE: spinning threads then starve
+      # each other (measured: 287 vs 1642 pairs/s with another job running).
       cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.tdc ${key}
       deps:
         - stages/tdc.py
@@ -68,8 +69,9 @@ stages:
   vae:
     foreach: ${datasets}
     do:
-      # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine spinning
-      # threads starve each other (measured: 287 vs 1642 pairs/s with another job running).
+      # Idle OpenMP threads spin through a training step's many small ops (16×16: ~10 % more
+      # pairs/s). With other heavy work on the cores set PASSIVE: spinning threads then starve
+      # each other (measured: 287 vs 1642 pairs/s with another job running).
       cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.vae ${key}
       deps:
         - stages/vae.py

@@ -446,7 +446,7 @@ class MazeSequenceEnv(VectorEnv):
             raise ValueError(f"tau = {tau}: must be >= 0")
         if not isinstance(time_limit, int) or time_limit < 1:
             raise ValueError(f"time_limit = {time_limit!r}: must be an integer >= 1")
-        self.seq, self.reward_kind = sequence, reward
+        self.seq, self.reward_kind, self._embedding = sequence, reward, reward == "embedding"
         self.tau, self.time_limit, self.goal_reward = float(tau), time_limit, float(goal_reward)
         n, w = num_envs, sequence.size
         self.num_envs = n
@@ -454,7 +454,7 @@ class MazeSequenceEnv(VectorEnv):
         self.batch = MazeBatch(n, w, NO_TRUNCATION)
 
         grid = spaces.Box(0, 255, (w, w, 3), dtype=np.uint8)
-        if reward == "embedding":
+        if self._embedding:
             self.checkpoint_emb = self._embed_checkpoints(encoder, embed_batch)
             self.dim = self.checkpoint_emb.shape[1]
             # One extra row of zeros: the "goal" once every checkpoint is behind.
@@ -469,6 +469,9 @@ class MazeSequenceEnv(VectorEnv):
             self.single_observation_space = spaces.Dict({"grid": grid, "goal": goal})
         else:
             self.single_observation_space = spaces.Dict({"grid": grid})
+            # The kernels take arrays of the right types either way.
+            self.checkpoint_emb = np.zeros((1, 1), np.float32)
+            self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
         self.single_action_space = spaces.Discrete(NUM_ACTIONS)
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
@@ -495,13 +498,9 @@ class MazeSequenceEnv(VectorEnv):
         self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
         self._no_goal = np.empty((n, 1), np.float32)
         # Start rooms encoded (`_tabulate`); for sparse there is nothing to encode.
-        self._tabulated = np.full(sequence.num_mazes, reward != "embedding", dtype=np.bool_)
+        self._tabulated = np.full(sequence.num_mazes, not self._embedding, dtype=np.bool_)
         self._tau2 = self.tau * self.tau
-        self._embedding = reward == "embedding"
         self._goal_pay = 1.0 if reward == "sparse" else self.goal_reward
-        if reward != "embedding":  # the kernels take arrays of the right types either way
-            self.checkpoint_emb = np.zeros((1, 1), np.float32)
-            self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
         self._grid_shape, self._goal_shape = (n, w, w, 3), (n, self.checkpoint_emb.shape[1])  # the step's outputs
         #: `_step`'s arguments after the per-step ones: arrays updated in place, tables, scalars.
         b = self.batch
@@ -568,7 +567,7 @@ class MazeSequenceEnv(VectorEnv):
         self._autoreset[envs] = False
         self._num_ended = int(self._autoreset.sum())
         obs = {"grid": self.batch.obs.copy()}
-        if self.reward_kind == "embedding":
+        if self._embedding:
             obs["goal"] = self.checkpoint_emb[self.pointer]
         return obs, self._infos()
 
