@@ -93,6 +93,35 @@ stages:
         - reports/encoders/${key}/vae:
             cache: false
 
+  agent:
+    # Both encoder files are deps of every run, `sparse` included: a matrix cannot give one
+    # reward fewer deps. So retraining an encoder reruns the sparse baselines too.
+    matrix:
+      dataset: ${agent.datasets}
+      reward: [sparse, vae, tdc]
+    cmd: python -m stages.agent ${item.dataset} ${item.reward}
+    deps:
+      - stages/agent
+      - stages/task
+      - stages/world/batched.py
+      - stages/world/maze.py
+      - stages/encoders/files.py
+      - stages/encoders/networks.py
+      - stages/records.py
+      - data/demos/${item.dataset}/frames.parquet
+      - data/demos/${item.dataset}/mazes.parquet
+      - data/encoders/${item.dataset}/vae.pt
+      - data/encoders/${item.dataset}/tdc.pt
+    params:
+      - datasets.${item.dataset}
+      - checkpoint_every
+      - task
+      - agent
+    outs:
+      - data/agents/${item.dataset}/${item.reward}/model.zip
+      - reports/agents/${item.dataset}/${item.reward}:
+          cache: false
+
 metrics:
   - reports/demos
   - reports/pairs

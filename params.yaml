@@ -72,3 +72,34 @@ vae:
   threads: 0
   eval_batch_size: 2048
   seed: 0
+
+# The agent (stages/agent/): stable-baselines3 PPO on the maze sequence, one run per
+# dataset x reward (sparse, vae, tdc). The paper's §4.2 gives GAE, lr 2.5e-4 decayed
+# linearly, "gradient clipping at 0.1" and 16 processes; the rest is the Atari recipe of
+# the PPO code it ran (ikostrikov/pytorch-a2c-ppo-acktr), whose clip parameter 0.1 is that
+# "clipping". The budget is cut (the paper: 6 M steps a run); its budget in one command:
+#   dvc exp run -S agent.total_timesteps=6000000
+agent:
+  datasets: [maze8_10k, maze16_10k]
+  total_timesteps: 1000000
+  n_envs: 16            # the paper's 16 processes
+  n_steps: 128          # steps per env per rollout (recipe)
+  n_epochs: 4           # recipe
+  n_minibatches: 4      # recipe: minibatches of 16 x 128 / 4 = 512
+  learning_rate: 2.5e-4 # the paper's, decayed linearly to 0
+  clip_range: 0.1       # the paper's "gradient clipping at 0.1": the recipe's PPO clip
+  ent_coef: 0.01        # recipe
+  vf_coef: 0.5          # recipe
+  max_grad_norm: 0.5    # recipe
+  gamma: 0.99           # recipe
+  gae_lambda: 0.95      # recipe (the paper: GAE)
+  policy:               # stages/agent/policy.py: one-hot grid -> 2 convs -> 256, goal -> 64
+    channels: [32, 64]
+    patch: 2            # the first conv is 2x2 stride 2: the net runs on a quarter of the cells
+    hidden: 256
+    goal_features: 64
+    net_arch: [64]      # SB3's policy and value heads
+  save_every: 50        # rollouts between resumable checkpoints
+  device: cpu           # a network this small runs faster on the CPU than through CUDA
+  threads: 1            # torch threads (0 = one per core)
+  seed: 0

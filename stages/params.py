@@ -143,6 +143,64 @@ class TaskParams:
 
 
 @dataclass(frozen=True)
+class PolicyParams:
+    """The agent's network (stages/agent/policy.py): sized so that it does not make PPO slow on a CPU."""
+
+    channels: list[int] = spec([32, 64], help="widths of the two conv layers (the first P×P stride P, then 3×3 stride 2)")
+    patch: int = spec(2, choices=(1, 2), help="the first conv's kernel and stride P: 2 runs the net on W/2 × W/2 cells")
+    hidden: int = spec(256, lo=1, hi=65536, help="the grid's features: flatten → Linear → this")
+    goal_features: int = spec(64, lo=1, hi=65536, help="the goal embedding's features: Linear → this")
+    net_arch: list[int] = spec([64], help="SB3's policy and value MLPs after the features, each layer's width")
+
+    def check(self, where: str) -> None:
+        if len(self.channels) != 2 or min(self.channels) < 1:
+            raise ParamsError(f"{where}.channels = {self.channels}: must be two positive widths")
+        if any(w < 1 for w in self.net_arch):
+            raise ParamsError(f"{where}.net_arch = {self.net_arch}: widths must be positive")
+
+
+@dataclass(frozen=True)
+class AgentParams:
+    """Stage `agent`: stable-baselines3 PPO on the maze sequence. Defaults are the paper's §4.2 (lr,
+    clipping, 16 envs, GAE) and, where it is silent, the Atari recipe of the PPO code it ran
+    (ikostrikov/pytorch-a2c-ppo-acktr), except the budget."""
+
+    datasets: list[str] = spec(["maze8_10k", "maze16_10k"], help="datasets whose agents the stage trains")
+    total_timesteps: int = spec(
+        1_000_000, lo=1, hi=10**10, help="env steps per run, all envs counted (the paper: 6 000 000)"
+    )
+    n_envs: int = spec(16, lo=1, hi=4096, help="parallel envs (the paper: 16 processes)")
+    n_steps: int = spec(128, lo=1, hi=100_000, help="steps per env per rollout (recipe)")
+    n_epochs: int = spec(4, lo=1, hi=1000, help="PPO epochs per rollout (recipe)")
+    n_minibatches: int = spec(4, lo=1, hi=100_000, help="minibatches per epoch (recipe)")
+    learning_rate: float = spec(2.5e-4, lo=0.0, hi=1.0, help="Adam, decayed linearly to 0 (the paper)")
+    clip_range: float = spec(0.1, lo=0.0, hi=10.0, help="PPO clip ε (the paper's 'gradient clipping at 0.1')")
+    ent_coef: float = spec(0.01, lo=0.0, hi=10.0, help="entropy bonus (recipe)")
+    vf_coef: float = spec(0.5, lo=0.0, hi=100.0, help="value loss weight (recipe)")
+    max_grad_norm: float = spec(0.5, lo=0.0, hi=1e6, help="gradient norm clip (recipe)")
+    gamma: float = spec(0.99, lo=0.0, hi=1.0, help="discount (recipe)")
+    gae_lambda: float = spec(0.95, lo=0.0, hi=1.0, help="GAE λ (the paper uses GAE; λ from the recipe)")
+    policy: PolicyParams = spec(PolicyParams(), help="the policy network")
+    save_every: int = spec(50, lo=1, hi=10**9, help="rollouts between resumable checkpoints")
+    device: str = spec("cpu", choices=("auto", "cpu", "cuda"), help="cpu: a network this small is faster on it")
+    threads: int = spec(1, lo=0, hi=512, help="torch CPU threads; 0 = torch's default (one per core)")
+    seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the weights, the action sampling and minibatches")
+
+    def check(self, where: str) -> None:
+        if (self.n_envs * self.n_steps) % self.n_minibatches:
+            raise ParamsError(
+                f"{where}.n_minibatches = {self.n_minibatches}: must divide n_envs × n_steps = {self.n_envs * self.n_steps}"
+            )
+        if len(set(self.datasets)) != len(self.datasets):
+            raise ParamsError(f"{where}.datasets = {self.datasets}: lists a dataset twice")
+
+    @property
+    def batch_size(self) -> int:
+        """SB3's minibatch size."""
+        return self.n_envs * self.n_steps // self.n_minibatches
+
+
+@dataclass(frozen=True)
 class EncoderParams:
     """Training of an encoder (stages tdc and vae); the defaults are the paper's §4.2."""
 
@@ -202,6 +260,7 @@ class Params:
     task: TaskParams = spec(TaskParams(), help="the maze-sequence task the agent plays")
     tdc: TdcParams = spec(TdcParams(), help="stage tdc")
     vae: VaeParams = spec(VaeParams(), help="stage vae")
+    agent: AgentParams = spec(AgentParams(), help="stage agent")
 
     def check(self, where: str) -> None:
         if not self.datasets:
@@ -209,6 +268,9 @@ class Params:
         for name in self.datasets:
             if not name.replace("_", "").replace("-", "").isalnum():
                 raise ParamsError(f"datasets.{name}: names may hold letters, digits, '_' and '-' only")
+        unknown = [name for name in self.agent.datasets if name not in self.datasets]
+        if unknown:
+            raise ParamsError(f"agent.datasets: {unknown} not in datasets; known: {sorted(self.datasets)}")
 
     def dataset(self, name: str) -> DatasetParams:
         if name not in self.datasets:

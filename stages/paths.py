@@ -42,3 +42,10 @@ class DatasetPaths:
 
     def encoder_reports(self, kind: str) -> Path:
         return self.root / "reports/encoders" / self.name / kind
+
+    def agent_model(self, reward: str) -> Path:
+        """`reward`: sparse, vae or tdc."""
+        return self.root / "data/agents" / self.name / reward / "model.zip"
+
+    def agent_reports(self, reward: str) -> Path:
+        return self.root / "reports/agents" / self.name / reward

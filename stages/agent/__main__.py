@@ -1,0 +1,3 @@
+from stages.agent.train import main
+
+main()

@@ -1,0 +1,400 @@
+"""Stage `agent`: PPO on the maze sequence, rewarded at embedding checkpoints (the paper's §4.2, §5.2).
+
+One run per dataset × reward:
+    sparse   +1 per maze goal: the pure-RL baseline; the policy sees the grid only
+    vae      +1 at each checkpoint of the expert video reached in the VAE's embedding
+    tdc      the same in the TDC's embedding (the paper's method)
+`vae` and `tdc` policies also see the next checkpoint's embedding (the goal).
+
+    python -m stages.agent maze16_10k tdc        # what `dvc repro` runs
+
+Writes `data/agents/<dataset>/<reward>/model.zip` (stable-baselines3's format;
+`model.maze_run` holds the dataset, reward and checkpoint_every) and
+`reports/agents/<dataset>/<reward>/{metrics.json, curves.tsv, curves.png}`. Every
+`agent.save_every` rollouts a checkpoint goes beside the model (`.checkpoint.zip`
+and `.checkpoint.json`, with the curves so far): an interrupted run resumes there,
+its timestep count and curves continuing. Same params → same curves on the same
+machine and thread count, but for the timing columns; a resumed run restarts its
+episodes at maze 0 and its random streams, so it is not step for step the run it
+replaces.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import time
+import zipfile
+from collections import deque
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import LinearSchedule
+from tqdm import tqdm
+
+from stages.agent.policy import GridGoalExtractor
+from stages.agent.vec_env import SB3VecEnv
+from stages.atomic import atomic_path, write_json
+from stages.encoders import EncoderFileError, load_encoder
+from stages.params import AgentParams, DatasetParams, ParamsError, TaskParams, load_params
+from stages.paths import DatasetPaths
+from stages.records import read_mazes
+from stages.task import MazeSequence, MazeSequenceEnv
+
+REWARDS = ("sparse", "vae", "tdc")
+#: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
+#: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11).
+CURVE_COLUMNS = (
+    "timesteps", "episodes", "mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return",
+    "steps_per_second",
+)  # fmt: skip
+WINDOW = 16
+#: What the paper reports (§5.2, read off Figures 8-11), by (grid size, checkpoint_every, reward).
+PAPER = {
+    (8, 4, "sparse"): {"mean_steps_per_maze": "~15"},
+    (8, 4, "vae"): {"mean_steps_per_maze": "<10", "max_checkpoint": "~50"},
+    (8, 4, "tdc"): {"mean_steps_per_maze": "<10", "max_checkpoint": "~80"},
+    (16, 4, "sparse"): {"mean_steps_per_maze": "100+ (never solves a maze)"},
+    (16, 4, "vae"): {"mean_steps_per_maze": "~30", "max_checkpoint": "~35"},
+    (16, 4, "tdc"): {"mean_steps_per_maze": "~30", "max_checkpoint": "~80"},
+    (16, 8, "vae"): {"mean_steps_per_maze": "~40"},
+    (16, 8, "tdc"): {"mean_steps_per_maze": "~40"},
+}
+
+
+def make_env(
+    dataset: DatasetParams, reward: str, checkpoint_every: int, task: TaskParams, n_envs: int,
+    demos_dir: Path, encoder_path: Path | None,
+) -> SB3VecEnv:  # fmt: skip
+    """The maze-sequence task for one reward, as SB3 takes it; a clear error for a bad reward or encoder."""
+    if reward not in REWARDS:
+        raise ParamsError(f"reward = {reward!r}: must be one of {list(REWARDS)}")
+    encoder = None
+    if reward != "sparse":
+        encoder = load_encoder(encoder_path, device="cpu")
+        cfg = encoder.config
+        if cfg.kind != reward:
+            raise EncoderFileError(f"{encoder_path}: a {cfg.kind} encoder, but the reward is {reward!r}")
+        if cfg.grid_size != dataset.grid_size:
+            raise EncoderFileError(
+                f"{encoder_path}: encoder for {cfg.grid_size}x{cfg.grid_size} grids, "
+                f"the dataset's mazes are {dataset.grid_size}x{dataset.grid_size}"
+            )
+    sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every)
+    kind = "sparse" if reward == "sparse" else "embedding"
+    env = MazeSequenceEnv(
+        sequence, n_envs, kind, encoder, task.tau, task.time_limit, task.goal_reward, task.embed_batch
+    )
+    return SB3VecEnv(env)
+
+
+def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
+    """SB3 PPO with the paper's settings (params.agent) and our features extractor."""
+    p, lr = params.policy, params.learning_rate
+    model = PPO(
+        "MultiInputPolicy",
+        env,
+        learning_rate=LinearSchedule(lr, 0.0, 1.0),  # decayed linearly to 0 over the run (the paper)
+        n_steps=params.n_steps,
+        batch_size=params.batch_size,
+        n_epochs=params.n_epochs,
+        gamma=params.gamma,
+        gae_lambda=params.gae_lambda,
+        clip_range=params.clip_range,
+        ent_coef=params.ent_coef,
+        vf_coef=params.vf_coef,
+        max_grad_norm=params.max_grad_norm,
+        policy_kwargs={
+            "features_extractor_class": GridGoalExtractor,
+            "features_extractor_kwargs": {
+                "channels": tuple(p.channels), "patch": p.patch, "hidden": p.hidden, "goal_features": p.goal_features,
+            },  # fmt: skip
+            "normalize_images": False,  # the grid holds category codes, not pixels
+            "net_arch": list(p.net_arch),
+        },
+        seed=params.seed,
+        device=params.device,
+        verbose=0,
+    )
+    model.observation_space.seed(params.seed)  # its generator state is saved with the model
+    return model
+
+
+class TrainingLog(BaseCallback):
+    """Episode-end figures → one curve row per rollout; the progress bar; checkpoints between rollouts."""
+
+    def __init__(self, rows: list[dict], total: int, save_every: int, save, progress: bool):
+        super().__init__()
+        self.rows, self.total, self.save_every, self.save = rows, total, save_every, save
+        self.recent: deque[tuple[int, int, float, float]] = deque(maxlen=WINDOW)
+        self.episodes = int(rows[-1]["episodes"]) if rows else 0
+        self.progress = progress
+        self.rollout_seconds = self.update_seconds = 0.0
+        self._returns: np.ndarray | None = None
+        self._mark = self._rollout_start = self._update_start = 0.0
+        self._steps_at_mark = 0
+        self._bar: tqdm | None = None
+
+    def _on_training_start(self) -> None:
+        self._returns = np.zeros(self.training_env.num_envs)
+        self._mark, self._steps_at_mark = time.perf_counter(), self.num_timesteps
+        if self.progress:
+            self._bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True, smoothing=0.1)
+
+    def _on_rollout_start(self) -> None:
+        now = time.perf_counter()
+        if self._update_start:
+            self.update_seconds += now - self._update_start
+            rollouts = len(self.rows)
+            if rollouts % self.save_every == 0:  # after the update: a resumed run repeats no rollout
+                self.save()
+        self._rollout_start = now
+
+    def _on_step(self) -> bool:
+        rewards, dones = self.locals["rewards"], self.locals["dones"]
+        self._returns += rewards
+        for i in np.flatnonzero(dones):
+            info = self.locals["infos"][i]
+            solved, mean = int(info["mazes_solved"]), float(info["mean_steps_per_maze"])
+            self.recent.append((solved, int(info["max_checkpoint"]), mean, float(self._returns[i])))
+            self._returns[i] = 0.0
+            self.episodes += 1
+        return True
+
+    def _on_rollout_end(self) -> None:
+        now = time.perf_counter()
+        self.rollout_seconds += now - self._rollout_start
+        self._update_start = now
+        rate = (self.num_timesteps - self._steps_at_mark) / max(now - self._mark, 1e-9)
+        self._mark, self._steps_at_mark = now, self.num_timesteps
+        row = {"timesteps": self.num_timesteps, "episodes": self.episodes, "steps_per_second": round(rate, 1)}
+        row.update(window_stats(list(self.recent)))
+        self.rows.append(row)
+        if self._bar is not None:
+            self._bar.update(self.num_timesteps - self._bar.n)
+            self._bar.set_postfix(
+                checkpoint=row["max_checkpoint"], steps_per_maze=row["mean_steps_per_maze"], refresh=False
+            )
+
+    def _on_training_end(self) -> None:
+        if self._update_start:
+            self.update_seconds += time.perf_counter() - self._update_start
+        if self._bar is not None:
+            self._bar.close()
+
+
+def window_stats(episodes: list[tuple[int, int, float, float]]) -> dict:
+    """Figures of a window of ended episodes (solved, max checkpoint, mean steps per solved maze, return);
+    None where there is nothing to average (no episode, or no maze solved)."""
+    if not episodes:
+        return dict.fromkeys(("mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return"))
+    solved = np.array([e[0] for e in episodes])
+    steps = np.array([e[2] for e in episodes])
+    # Steps per solved maze, weighted by the mazes each episode solved (an episode's own mean is over its mazes).
+    mean_steps = float((steps[solved > 0] * solved[solved > 0]).sum() / solved.sum()) if solved.sum() else None
+    return {
+        "mean_steps_per_maze": round(mean_steps, 3) if mean_steps is not None else None,
+        "max_checkpoint": max(e[1] for e in episodes),
+        "mazes_solved": round(float(solved.mean()), 3),
+        "episode_return": round(float(np.mean([e[3] for e in episodes])), 3),
+    }
+
+
+def write_curves(path: Path, rows: list[dict]) -> None:
+    """Curves as TSV, a DVC plot (x = timesteps); an empty cell where a figure is undefined."""
+    cell = lambda v: "" if v is None else str(v)  # noqa: E731
+    lines = ["\t".join(CURVE_COLUMNS)] + ["\t".join(cell(r[c]) for c in CURVE_COLUMNS) for r in rows]
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+def run_fingerprint(**parts) -> str:
+    """What a checkpoint must match to be resumed: every input that changes the run."""
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _file_digest(path: Path | None) -> str | None:
+    return hashlib.md5(Path(path).read_bytes()).hexdigest() if path is not None else None
+
+
+def save_model(model: PPO, path: Path) -> None:
+    """model.zip, atomically, the same bytes for the same model: without the wall-clock start time SB3
+    would store, its zip entries dated 1980-01-01."""
+    raw = io.BytesIO()
+    model.save(raw, exclude=["start_time"])
+    with zipfile.ZipFile(raw) as src, atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w") as dst:
+        for entry in src.infolist():
+            dst.writestr(zipfile.ZipInfo(entry.filename, date_time=(1980, 1, 1, 0, 0, 0)), src.read(entry))
+
+
+def run_agent(
+    dataset_name: str,
+    dataset: DatasetParams,
+    reward: str,
+    checkpoint_every: int,
+    task: TaskParams,
+    params: AgentParams,
+    demos_dir: Path,
+    encoder_path: Path | None,
+    model_path: Path,
+    report_dir: Path,
+    progress: bool = False,
+) -> dict:
+    """Train one agent; returns the metrics written to `report_dir/metrics.json`."""
+    t0 = time.perf_counter()
+    model_path, report_dir = Path(model_path), Path(report_dir)
+    if params.threads:
+        torch.set_num_threads(params.threads)
+    env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path)
+    mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
+    key = run_fingerprint(
+        dataset=asdict(dataset), reward=reward, checkpoint_every=checkpoint_every, task=asdict(task),
+        agent={k: v for k, v in asdict(params).items() if k not in ("datasets", "save_every")},
+        encoder=_file_digest(encoder_path if reward != "sparse" else None),
+        demos=_file_digest(Path(demos_dir) / "frames.parquet"),
+    )  # fmt: skip
+    ckpt_zip, ckpt_json = model_path.with_name(".checkpoint.zip"), model_path.with_name(".checkpoint.json")
+    rows: list[dict] = []
+    spent = {"rollout_seconds": 0.0, "update_seconds": 0.0, "train_seconds": 0.0}
+    model = None
+    if ckpt_zip.exists() and ckpt_json.exists():
+        state = json.loads(ckpt_json.read_text())
+        if state.get("fingerprint") == key:
+            model = PPO.load(ckpt_zip, env=env, device=params.device)
+            rows, spent = state["rows"], state["spent"]
+            if progress:
+                print(f"resuming from {ckpt_zip} at {model.num_timesteps:,} steps")
+    if model is None:
+        model = make_ppo(env, params)
+    model.maze_run = {"dataset": dataset_name, "grid_size": dataset.grid_size, "reward": reward,
+                      "checkpoint_every": checkpoint_every}  # fmt: skip
+    setup_seconds = time.perf_counter() - t0
+
+    t_train = time.perf_counter()
+
+    def save_checkpoint():
+        elapsed = {
+            "rollout_seconds": spent["rollout_seconds"] + log.rollout_seconds,
+            "update_seconds": spent["update_seconds"] + log.update_seconds,
+            "train_seconds": spent["train_seconds"] + time.perf_counter() - t_train,
+        }
+        save_model(model, ckpt_zip)
+        write_json(ckpt_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
+
+    log = TrainingLog(rows, params.total_timesteps, params.save_every, save_checkpoint, progress)
+    remaining = params.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
+    train_seconds = spent["train_seconds"] + time.perf_counter() - t_train
+    rollout_seconds = spent["rollout_seconds"] + log.rollout_seconds
+    update_seconds = spent["update_seconds"] + log.update_seconds
+
+    save_model(model, model_path)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    write_curves(report_dir / "curves.tsv", rows)
+    curves_png(report_dir / "curves.png", rows, f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}")
+    metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
+    metrics["timing"] = {
+        "train_seconds": round(train_seconds, 1),
+        "setup_seconds": round(setup_seconds, 1),
+        "rollout_seconds": round(rollout_seconds, 3),
+        "update_seconds": round(update_seconds, 3),
+        "steps_per_second": round(model.num_timesteps / max(train_seconds, 1e-9), 1),
+        "threads": torch.get_num_threads(),
+    }
+    write_json(report_dir / "metrics.json", metrics)
+    ckpt_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
+    ckpt_json.unlink(missing_ok=True)
+    return metrics
+
+
+def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetParams, reward: str, every: int):
+    """The final figures (the last row's window), the best over training, and the expert's and paper's."""
+    last = rows[-1] if rows else dict.fromkeys(CURVE_COLUMNS)
+    seen = lambda col: [r[col] for r in rows if r[col] is not None]  # noqa: E731
+    steps, ckpts = seen("mean_steps_per_maze"), seen("max_checkpoint")
+    # The expert over the mazes the agent gets through: 0 .. k − 1, k = the best window's mean mazes solved.
+    first = expert_length[: max(1, math.ceil(max(seen("mazes_solved"), default=0)))]
+    return {
+        "dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes},
+        "reward": reward,
+        "checkpoint_every": every,
+        "timesteps": last["timesteps"],
+        "episodes": last["episodes"],
+        "final": {c: last[c] for c in ("mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return")},
+        "best": {
+            "mean_steps_per_maze": min(steps, default=None),
+            "max_checkpoint": max(ckpts, default=None),
+        },
+        "expert_steps_per_maze": {
+            "all_mazes": round(float(expert_length.mean()), 3),
+            "first_mazes": round(float(first.mean()), 3),
+        },
+        "paper": PAPER.get((dataset.grid_size, every, reward)),
+    }
+
+
+def curves_png(path: Path, rows: list[dict], title: str) -> None:
+    """Steps per solved maze and max checkpoint crossed against timesteps, one picture."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    w, h, pad = 640, 220, 44
+    img = Image.new("RGB", (w, 2 * h + 24), "white")
+    draw, font = ImageDraw.Draw(img), ImageFont.load_default()
+    draw.text((8, 4), title, fill="black", font=font)
+    top_x = max((r["timesteps"] for r in rows), default=1)
+    for k, (col, label) in enumerate(
+        [("mean_steps_per_maze", "mean steps per solved maze"), ("max_checkpoint", "max checkpoint crossed")]
+    ):
+        y0 = 24 + k * h
+        pts = [(r["timesteps"], r[col]) for r in rows if r[col] is not None]
+        top_y = max((v for _, v in pts), default=1) or 1
+        box = (pad, y0 + 16, w - 12, y0 + h - 24)
+        draw.rectangle(box, outline="black")
+        draw.text((pad, y0 + 2), f"{label} (max {top_y:g})", fill="black", font=font)
+        draw.text((w - 120, y0 + h - 20), f"timesteps (to {top_x:,})", fill="black", font=font)
+        xy = [
+            (box[0] + (box[2] - box[0]) * x / top_x, box[3] - (box[3] - box[1]) * v / top_y) for x, v in pts
+        ]
+        if len(xy) > 1:
+            draw.line(xy, fill=(31, 119, 180), width=2)
+    with atomic_path(path) as tmp:
+        img.save(tmp, format="PNG")
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
+    parser.add_argument("reward", choices=REWARDS)
+    parser.add_argument("--params", default="params.yaml")
+    args = parser.parse_args(argv)
+    params = load_params(args.params)
+    paths = DatasetPaths(args.dataset)
+    metrics = run_agent(
+        args.dataset,
+        params.dataset(args.dataset),
+        args.reward,
+        params.checkpoint_every,
+        params.task,
+        params.agent,
+        paths.demos,
+        paths.encoder(args.reward) if args.reward != "sparse" else None,
+        paths.agent_model(args.reward),
+        paths.agent_reports(args.reward),
+        progress=True,
+    )
+    f, b = metrics["final"], metrics["best"]
+    print(
+        f"{args.dataset} {args.reward}: max checkpoint {f['max_checkpoint']} (best {b['max_checkpoint']}), "
+        f"steps per maze {f['mean_steps_per_maze']} (best {b['mean_steps_per_maze']}; expert "
+        f"{metrics['expert_steps_per_maze']['first_mazes']}), mazes solved {f['mazes_solved']}; "
+        f"{metrics['timing']['steps_per_second']:.0f} steps/s"
+    )

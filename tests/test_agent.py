@@ -1,0 +1,206 @@
+"""Stage `agent`: smoke runs of each reward, the logged episode figures, resume, determinism, bad input."""
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from stages.agent.train import REWARDS, TrainingLog, make_env, make_ppo, run_agent
+from stages.demos import run_demos
+from stages.encoders import EncoderFileError, save_encoder
+from stages.encoders.networks import NetConfig, build_network
+from stages.params import AgentParams, DemosParams, ParamsError, PolicyParams, TaskParams, parse_params
+from stages.records import read_mazes
+from stages.task import MazeSequence
+
+TINY = AgentParams(
+    datasets=["tiny8"], total_timesteps=256, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=2, save_every=1,
+    policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
+)  # fmt: skip
+TASK = TaskParams(time_limit=20)
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory, request):
+    """Tiny demos of both grid sizes and untrained tiny encoders for each (tdc and vae)."""
+    from stages.params import DatasetParams
+
+    root = tmp_path_factory.mktemp("agent")
+    out = {}
+    for size, ds in {
+        8: DatasetParams(grid_size=8, mazes=6, min_rooms=1, max_rooms=2, seed=7),
+        16: DatasetParams(grid_size=16, mazes=3, min_rooms=3, max_rooms=6, seed=9),
+    }.items():
+        demos = root / f"demos{size}"
+        run_demos(ds, DemosParams(image_mazes=0), demos, root / f"demos{size}.json")
+        encoders = {}
+        for kind, dim in (("tdc", 8), ("vae", 4)):
+            cfg = NetConfig(kind=kind, grid_size=size, channels=4, embedding_dim=dim)
+            torch.manual_seed(0)
+            encoders[kind] = root / f"{kind}{size}.pt"
+            save_encoder(encoders[kind], build_network(cfg), cfg, {})
+        out[size] = (ds, demos, encoders)
+    return out
+
+
+def train(world, tmp_path, reward, size=8, params=TINY, **kw):
+    ds, demos, encoders = world[size]
+    out = tmp_path / reward
+    return run_agent(
+        f"tiny{size}", ds, reward, 4, TASK, params, demos, encoders.get(reward), out / "model.zip", out / "reports", **kw
+    )
+
+
+@pytest.mark.parametrize("reward", REWARDS)
+def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
+    m = train(world, tmp_path, reward)
+    out = tmp_path / reward
+    assert (out / "model.zip").stat().st_size > 0
+    assert not (out / ".checkpoint.zip").exists() and not (out / ".checkpoint.json").exists()
+    assert {p.name for p in (out / "reports").iterdir()} == {"metrics.json", "curves.tsv", "curves.png"}
+    lines = (out / "reports/curves.tsv").read_text().splitlines()
+    assert lines[0].split("\t")[0] == "timesteps" and len(lines) == 1 + 256 // 64
+    assert [int(x.split("\t")[0]) for x in lines[1:]] == [64, 128, 192, 256]
+    assert m["timesteps"] == 256 and m["reward"] == reward and m["episodes"] > 0
+    assert set(m["final"]) == {"mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return"}
+    assert m["timing"]["rollout_seconds"] > 0 and m["timing"]["update_seconds"] > 0
+
+
+def test_sparse_policy_sees_the_grid_only_and_embedding_policies_the_goal(world):
+    ds, demos, encoders = world[8]
+    sparse = make_env(ds, "sparse", 4, TASK, 2, demos, None)
+    tdc = make_env(ds, "tdc", 4, TASK, 2, demos, encoders["tdc"])
+    assert set(sparse.observation_space.spaces) == {"grid"}
+    assert set(tdc.observation_space.spaces) == {"grid", "goal"} and tdc.observation_space["goal"].shape == (8,)
+    assert make_ppo(tdc, TINY).policy.features_extractor.features_dim == 16 + 8
+
+
+def logged_row(env, actions):
+    """Play `actions` (one row per step) through the stage's TrainingLog; the row it logs for that rollout."""
+    log = TrainingLog([], 10**6, 10**9, lambda: None, progress=False)
+    log.init_callback(make_ppo(env, replace(TINY, n_envs=env.num_envs)))
+    log.on_training_start({}, {})
+    log.on_rollout_start()
+    env.reset()
+    for a in actions:
+        _, rewards, dones, infos = env.step(np.asarray(a))
+        log.update_locals({"rewards": rewards, "dones": dones, "infos": infos})
+        log.on_step()
+    log.on_rollout_end()
+    return log.rows[-1]
+
+
+@pytest.mark.parametrize("size", [8, 16])
+def test_logged_figures_of_the_experts_own_actions(world, size):
+    ds, demos, encoders = world[size]
+    env = make_env(ds, "tdc", 4, TASK, 1, demos, encoders["tdc"])
+    seq = MazeSequence.from_demos(demos, size, 4)
+    row = logged_row(env, [[a] for a in seq.expert_actions])
+    mazes = read_mazes(demos / "mazes.parquet")
+    assert row["episodes"] == 1 and row["mazes_solved"] == len(mazes)
+    assert row["max_checkpoint"] == seq.num_checkpoints - 1  # every checkpoint collected
+    assert row["mean_steps_per_maze"] == pytest.approx(mazes.expert_length.mean(), abs=5e-4)  # each maze in its expert length
+    assert row["episode_return"] == seq.num_checkpoints
+
+
+def test_logged_figures_of_a_do_nothing_policy(world):
+    ds, demos, encoders = world[8]
+    env = make_env(ds, "vae", 4, TASK, 3, demos, encoders["vae"])
+    done_action = 6  # minigrid's `done`: nothing moves
+    row = logged_row(env, [[done_action] * 3] * TASK.time_limit)
+    # Truncated after time_limit steps, each env: three episodes, no checkpoint, no maze.
+    assert row["episodes"] == 3 and row["max_checkpoint"] == -1 and row["mazes_solved"] == 0
+    assert row["mean_steps_per_maze"] is None and row["episode_return"] == 0
+    assert logged_row(env, [[done_action] * 3] * (TASK.time_limit - 1))["episodes"] == 0
+
+
+def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, monkeypatch):
+    original = TrainingLog._on_rollout_end
+
+    def crash_at_third(self):
+        original(self)
+        if len(self.rows) == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(TrainingLog, "_on_rollout_end", crash_at_third)
+    with pytest.raises(KeyboardInterrupt):
+        train(world, tmp_path, "tdc")
+    out = tmp_path / "tdc"
+    assert (out / ".checkpoint.zip").exists() and not (out / "model.zip").exists()
+    monkeypatch.setattr(TrainingLog, "_on_rollout_end", original)
+    m = train(world, tmp_path, "tdc")
+    assert m["timesteps"] == 256
+    steps = [int(x.split("\t")[0]) for x in (out / "reports/curves.tsv").read_text().splitlines()[1:]]
+    assert steps == [64, 128, 192, 256]  # the checkpoint held two rollouts; the resumed run added two
+    assert not (out / ".checkpoint.zip").exists()
+
+
+def curves(out):
+    """curves.tsv without its timing column."""
+    return [line.split("\t")[:-1] for line in (out / "reports/curves.tsv").read_text().splitlines()]
+
+
+def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatch):
+    original = TrainingLog._on_rollout_end
+
+    def crash_at_third(self):
+        original(self)
+        if len(self.rows) == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(TrainingLog, "_on_rollout_end", crash_at_third)
+    with pytest.raises(KeyboardInterrupt):
+        train(world, tmp_path / "a", "sparse")
+    monkeypatch.undo()
+    other = replace(TINY, seed=1)
+    train(world, tmp_path / "a", "sparse", params=other)  # the checkpoint is seed 0's: start afresh
+    train(world, tmp_path / "b", "sparse", params=other)
+    assert curves(tmp_path / "a/sparse") == curves(tmp_path / "b/sparse")
+
+
+def test_same_params_give_the_same_curves_and_model(world, tmp_path):
+    runs = []
+    for k in range(2):
+        train(world, tmp_path / str(k), "tdc", params=replace(TINY, total_timesteps=128))
+        out = tmp_path / str(k) / "tdc"
+        runs.append((curves(out), (out / "model.zip").read_bytes()))
+    assert runs[0][0] == runs[1][0]  # every column but steps_per_second
+    assert runs[0][1] == runs[1][1]
+
+
+def test_bad_agent_params_fail_at_load_naming_the_key():
+    good = {
+        "datasets": {"maze8": {"grid_size": 8, "mazes": 10, "min_rooms": 1, "max_rooms": 2, "seed": 1}},
+        "agent": {"datasets": ["maze8"]},
+    }
+    assert parse_params(good).agent.batch_size == 512
+    for change, message in [
+        ({"n_minibatches": 3}, r"agent\.n_minibatches = 3: must divide n_envs × n_steps = 2048"),
+        ({"clip_range": -0.1}, r"agent\.clip_range = -0\.1: must be in"),
+        ({"datasets": ["maze16"]}, r"agent\.datasets: \['maze16'\] not in datasets"),
+        ({"policy": {"patch": 3}}, r"agent\.policy\.patch = 3: must be one of \[1, 2\]"),
+        ({"lr": 1e-3}, r"agent: unknown key\(s\) \['lr'\]"),
+    ]:
+        raw = copy.deepcopy(good)
+        raw["agent"].update(change)
+        with pytest.raises(ParamsError, match=message):
+            parse_params(raw)
+
+
+def test_a_missing_or_wrong_encoder_fails_before_any_training(world, tmp_path):
+    ds, demos, encoders = world[8]
+    out = tmp_path / "out"
+    run = lambda reward, path: run_agent(  # noqa: E731
+        "tiny8", ds, reward, 4, TASK, TINY, demos, path, out / "model.zip", out / "reports"
+    )
+    with pytest.raises(EncoderFileError, match="nowhere.pt: no encoder file"):
+        run("tdc", tmp_path / "nowhere.pt")
+    with pytest.raises(EncoderFileError, match=r"tdc16.pt: encoder for 16x16 grids, the dataset's mazes are 8x8"):
+        run("tdc", world[16][2]["tdc"])
+    with pytest.raises(EncoderFileError, match=r"vae8.pt: a vae encoder, but the reward is 'tdc'"):
+        run("tdc", encoders["vae"])
+    with pytest.raises(ParamsError, match=r"reward = 'rl': must be one of"):
+        run("rl", None)
+    assert not out.exists()
