@@ -146,7 +146,7 @@ class TaskParams:
 class PolicyParams:
     """The agent's network (stages/agent/policy.py): sized so that it does not make PPO slow on a CPU."""
 
-    channels: list[int] = spec([32, 64], help="widths of the two conv layers (the first P×P stride P, then 3×3 stride 2)")
+    channels: list[int] = spec([32, 64], help="widths of the two convs (P×P stride P, then 3×3 stride 2)")
     patch: int = spec(2, choices=(1, 2), help="the first conv's kernel and stride P: 2 runs the net on W/2 × W/2 cells")
     hidden: int = spec(256, lo=1, hi=65536, help="the grid's features: flatten → Linear → this")
     goal_features: int = spec(64, lo=1, hi=65536, help="the goal embedding's features: Linear → this")
@@ -188,9 +188,8 @@ class AgentParams:
 
     def check(self, where: str) -> None:
         if (self.n_envs * self.n_steps) % self.n_minibatches:
-            raise ParamsError(
-                f"{where}.n_minibatches = {self.n_minibatches}: must divide n_envs × n_steps = {self.n_envs * self.n_steps}"
-            )
+            rollout = self.n_envs * self.n_steps
+            raise ParamsError(f"{where}.n_minibatches = {self.n_minibatches}: must divide n_envs × n_steps = {rollout}")
         if len(set(self.datasets)) != len(self.datasets):
             raise ParamsError(f"{where}.datasets = {self.datasets}: lists a dataset twice")
 

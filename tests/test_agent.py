@@ -48,9 +48,8 @@ def world(tmp_path_factory, request):
 def train(world, tmp_path, reward, size=8, params=TINY, **kw):
     ds, demos, encoders = world[size]
     out = tmp_path / reward
-    return run_agent(
-        f"tiny{size}", ds, reward, 4, TASK, params, demos, encoders.get(reward), out / "model.zip", out / "reports", **kw
-    )
+    encoder = encoders.get(reward)
+    return run_agent(f"tiny{size}", ds, reward, 4, TASK, params, demos, encoder, out / "model.zip", out / "rep", **kw)
 
 
 @pytest.mark.parametrize("reward", REWARDS)
@@ -59,8 +58,8 @@ def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
     out = tmp_path / reward
     assert (out / "model.zip").stat().st_size > 0
     assert not (out / ".checkpoint.zip").exists() and not (out / ".checkpoint.json").exists()
-    assert {p.name for p in (out / "reports").iterdir()} == {"metrics.json", "curves.tsv", "curves.png"}
-    lines = (out / "reports/curves.tsv").read_text().splitlines()
+    assert {p.name for p in (out / "rep").iterdir()} == {"metrics.json", "curves.tsv", "curves.png"}
+    lines = (out / "rep/curves.tsv").read_text().splitlines()
     assert lines[0].split("\t")[0] == "timesteps" and len(lines) == 1 + 256 // 64
     assert [int(x.split("\t")[0]) for x in lines[1:]] == [64, 128, 192, 256]
     assert m["timesteps"] == 256 and m["reward"] == reward and m["episodes"] > 0
@@ -101,7 +100,7 @@ def test_logged_figures_of_the_experts_own_actions(world, size):
     mazes = read_mazes(demos / "mazes.parquet")
     assert row["episodes"] == 1 and row["mazes_solved"] == len(mazes)
     assert row["max_checkpoint"] == seq.num_checkpoints - 1  # every checkpoint collected
-    assert row["mean_steps_per_maze"] == pytest.approx(mazes.expert_length.mean(), abs=5e-4)  # each maze in its expert length
+    assert row["mean_steps_per_maze"] == pytest.approx(mazes.expert_length.mean(), abs=5e-4)  # expert lengths
     assert row["episode_return"] == seq.num_checkpoints
 
 
@@ -132,14 +131,14 @@ def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, mo
     monkeypatch.setattr(TrainingLog, "_on_rollout_end", original)
     m = train(world, tmp_path, "tdc")
     assert m["timesteps"] == 256
-    steps = [int(x.split("\t")[0]) for x in (out / "reports/curves.tsv").read_text().splitlines()[1:]]
+    steps = [int(x.split("\t")[0]) for x in (out / "rep/curves.tsv").read_text().splitlines()[1:]]
     assert steps == [64, 128, 192, 256]  # the checkpoint held two rollouts; the resumed run added two
     assert not (out / ".checkpoint.zip").exists()
 
 
 def curves(out):
     """curves.tsv without its timing column."""
-    return [line.split("\t")[:-1] for line in (out / "reports/curves.tsv").read_text().splitlines()]
+    return [line.split("\t")[:-1] for line in (out / "rep/curves.tsv").read_text().splitlines()]
 
 
 def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatch):

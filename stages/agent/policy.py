@@ -44,7 +44,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
     ):
         grid = observation_space["grid"]
         if len(grid.shape) != 3 or grid.shape[0] != 3 or grid.shape[1] != grid.shape[2]:
-            raise ValueError(f"grid observations must be channel-first [3, W, W] (SB3's VecTransposeImage), got {grid.shape}")
+            raise ValueError(f"grid observations must be channel-first [3, W, W] (VecTransposeImage), got {grid.shape}")
         size = grid.shape[1]
         if size % (2 * patch):
             raise ValueError(f"grid side {size} must be a multiple of 2 × patch = {2 * patch}")

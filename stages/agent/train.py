@@ -113,7 +113,10 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
         policy_kwargs={
             "features_extractor_class": GridGoalExtractor,
             "features_extractor_kwargs": {
-                "channels": tuple(p.channels), "patch": p.patch, "hidden": p.hidden, "goal_features": p.goal_features,
+                "channels": tuple(p.channels),
+                "patch": p.patch,
+                "hidden": p.hidden,
+                "goal_features": p.goal_features,
             },  # fmt: skip
             "normalize_images": False,  # the grid holds category codes, not pixels
             "net_arch": list(p.net_arch),
@@ -298,7 +301,8 @@ def run_agent(
     save_model(model, model_path)
     report_dir.mkdir(parents=True, exist_ok=True)
     write_curves(report_dir / "curves.tsv", rows)
-    curves_png(report_dir / "curves.png", rows, f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}")
+    title = f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}"
+    curves_png(report_dir / "curves.png", rows, title)
     metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
     metrics["timing"] = {
         "train_seconds": round(train_seconds, 1),
@@ -359,9 +363,7 @@ def curves_png(path: Path, rows: list[dict], title: str) -> None:
         draw.rectangle(box, outline="black")
         draw.text((pad, y0 + 2), f"{label} (max {top_y:g})", fill="black", font=font)
         draw.text((w - 120, y0 + h - 20), f"timesteps (to {top_x:,})", fill="black", font=font)
-        xy = [
-            (box[0] + (box[2] - box[0]) * x / top_x, box[3] - (box[3] - box[1]) * v / top_y) for x, v in pts
-        ]
+        xy = [(box[0] + (box[2] - box[0]) * x / top_x, box[3] - (box[3] - box[1]) * v / top_y) for x, v in pts]
         if len(xy) > 1:
             draw.line(xy, fill=(31, 119, 180), width=2)
     with atomic_path(path) as tmp:
