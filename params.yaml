@@ -93,13 +93,13 @@ agent:
   max_grad_norm: 0.5    # recipe
   gamma: 0.99           # recipe
   gae_lambda: 0.95      # recipe (the paper: GAE)
-  policy:               # stages/agent/policy.py: one-hot grid -> 2 convs -> 256, goal -> 64
-    channels: [32, 64]
-    patch: 2            # the first conv is 2x2 stride 2: the net runs on a quarter of the cells
-    hidden: 256
+  policy:               # stages/agent/policy.py: one-hot grid -> 2x2 patches -> Linear, twice -> 128; goal -> 64
+    net: patch          # or conv: full-resolution 3x3 conv, then two stride-2 convs (slower)
+    channels: [16, 32]
+    hidden: 128
     goal_features: 64
     net_arch: [64]      # SB3's policy and value heads
   save_every: 50        # rollouts between resumable checkpoints
   device: cpu           # a network this small runs faster on the CPU than through CUDA
-  threads: 1            # torch threads (0 = one per core)
+  threads: 0            # torch threads of PPO's updates, 0 = one per core (rollouts run on one)
   seed: 0

@@ -11,6 +11,8 @@ is noisy). Long runs belong here, not in the test suite.
             network), on 16×16 mazes
     encoder training pairs/s of the TDC, 8×8 and 16×16: plain fp32 eager loop vs the stage's
             runtime (bf16 autocast, channels-last, ...), same network, same run
+    ppo     PPO env steps/s end to end (rollouts and updates), 16×16, 16 envs: SB3 on minigrid with
+            the paper code's policy net vs the agent stage (sequence task, tdc reward, our net)
 """
 
 from __future__ import annotations
@@ -228,7 +230,13 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int) -
     run(repeats, steps, accuracy_steps, threads)
 
 
-BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env, "encoder": bench_encoder}
+def bench_ppo(repeats: int) -> None:
+    from stages.agent.bench import bench_ppo as run
+
+    run(repeats)
+
+
+BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env, "encoder": bench_encoder, "ppo": bench_ppo}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -249,6 +257,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_env(args.repeats)
     elif args.name == "encoder":
         bench_encoder(args.repeats, args.steps, args.accuracy_steps, args.threads)
+    elif args.name == "ppo":
+        bench_ppo(args.repeats)
 
 
 if __name__ == "__main__":

@@ -146,9 +146,9 @@ class TaskParams:
 class PolicyParams:
     """The agent's network (stages/agent/policy.py): sized so that it does not make PPO slow on a CPU."""
 
-    channels: list[int] = spec([32, 64], help="widths of the two convs (P×P stride P, then 3×3 stride 2)")
-    patch: int = spec(2, choices=(1, 2), help="the first conv's kernel and stride P: 2 runs the net on W/2 × W/2 cells")
-    hidden: int = spec(256, lo=1, hi=65536, help="the grid's features: flatten → Linear → this")
+    net: str = spec("patch", choices=("patch", "conv"), help="patch: 2×2 patches → Linear, twice; conv: 3 convs")
+    channels: list[int] = spec([16, 32], help="widths C1, C2 of the grid net's two levels")
+    hidden: int = spec(128, lo=1, hi=65536, help="the grid's features: flatten → Linear → this")
     goal_features: int = spec(64, lo=1, hi=65536, help="the goal embedding's features: Linear → this")
     net_arch: list[int] = spec([64], help="SB3's policy and value MLPs after the features, each layer's width")
 
@@ -183,7 +183,9 @@ class AgentParams:
     policy: PolicyParams = spec(PolicyParams(), help="the policy network")
     save_every: int = spec(50, lo=1, hi=10**9, help="rollouts between resumable checkpoints")
     device: str = spec("cpu", choices=("auto", "cpu", "cuda"), help="cpu: a network this small is faster on it")
-    threads: int = spec(1, lo=0, hi=512, help="torch CPU threads; 0 = torch's default (one per core)")
+    threads: int = spec(
+        0, lo=0, hi=512, help="torch threads of the updates (rollouts take one); 0 = one per core. 1 to run 2 at once"
+    )
     seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the weights, the action sampling and minibatches")
 
     def check(self, where: str) -> None:

@@ -179,7 +179,7 @@ def test_bad_agent_params_fail_at_load_naming_the_key():
         ({"n_minibatches": 3}, r"agent\.n_minibatches = 3: must divide n_envs × n_steps = 2048"),
         ({"clip_range": -0.1}, r"agent\.clip_range = -0\.1: must be in"),
         ({"datasets": ["maze16"]}, r"agent\.datasets: \['maze16'\] not in datasets"),
-        ({"policy": {"patch": 3}}, r"agent\.policy\.patch = 3: must be one of \[1, 2\]"),
+        ({"policy": {"net": "mlp"}}, r"agent\.policy\.net = 'mlp': must be one of \['patch', 'conv'\]"),
         ({"lr": 1e-3}, r"agent: unknown key\(s\) \['lr'\]"),
     ]:
         raw = copy.deepcopy(good)

@@ -25,6 +25,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import time
 import zipfile
 from collections import deque
@@ -94,6 +95,11 @@ def make_env(
     return SB3VecEnv(env)
 
 
+def update_threads(params: AgentParams) -> int:
+    """Torch threads for PPO's updates: `params.threads`, 0 = one per core."""
+    return params.threads or os.cpu_count() or 1
+
+
 def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     """SB3 PPO with the paper's settings (params.agent) and our features extractor."""
     p, lr = params.policy, params.learning_rate
@@ -114,7 +120,7 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
             "features_extractor_class": GridGoalExtractor,
             "features_extractor_kwargs": {
                 "channels": tuple(p.channels),
-                "patch": p.patch,
+                "net": p.net,
                 "hidden": p.hidden,
                 "goal_features": p.goal_features,
             },  # fmt: skip
@@ -129,19 +135,51 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     return model
 
 
-class TrainingLog(BaseCallback):
+class PhaseTimer(BaseCallback):
+    """Seconds PPO spends collecting rollouts and updating the policy (each update runs between the end
+    of one rollout and the start of the next); torch runs rollouts on one thread (a forward pass of
+    n_envs observations gains nothing from more) and updates on `update_threads`."""
+
+    def __init__(self, update_threads: int = 1):
+        super().__init__()
+        self.update_threads = update_threads
+        self.rollout_seconds = self.update_seconds = 0.0
+        self._rollout_start = self._update_start = 0.0
+
+    def _on_rollout_start(self) -> None:
+        torch.set_num_threads(1)
+        self._rollout_start = time.perf_counter()
+        if self._update_start:
+            self.update_seconds += self._rollout_start - self._update_start
+            self._after_update()
+
+    def _after_update(self) -> None:
+        pass
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        torch.set_num_threads(self.update_threads)
+        self._update_start = time.perf_counter()
+        self.rollout_seconds += self._update_start - self._rollout_start
+
+    def _on_training_end(self) -> None:
+        if self._update_start:
+            self.update_seconds += time.perf_counter() - self._update_start
+
+
+class TrainingLog(PhaseTimer):
     """Episode-end figures → one curve row per rollout; the progress bar; checkpoints between rollouts."""
 
-    def __init__(self, rows: list[dict], total: int, save_every: int, save, progress: bool):
-        super().__init__()
+    def __init__(self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1):
+        super().__init__(update_threads)
         self.rows, self.total, self.save_every, self.save = rows, total, save_every, save
         self.recent: deque[tuple[int, int, float, float]] = deque(maxlen=WINDOW)
         self.episodes = int(rows[-1]["episodes"]) if rows else 0
         self.progress = progress
-        self.rollout_seconds = self.update_seconds = 0.0
         self._returns: np.ndarray | None = None
-        self._mark = self._rollout_start = self._update_start = 0.0
-        self._steps_at_mark = 0
+        self._mark, self._steps_at_mark = 0.0, 0
         self._bar: tqdm | None = None
 
     def _on_training_start(self) -> None:
@@ -150,14 +188,9 @@ class TrainingLog(BaseCallback):
         if self.progress:
             self._bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True, smoothing=0.1)
 
-    def _on_rollout_start(self) -> None:
-        now = time.perf_counter()
-        if self._update_start:
-            self.update_seconds += now - self._update_start
-            rollouts = len(self.rows)
-            if rollouts % self.save_every == 0:  # after the update: a resumed run repeats no rollout
-                self.save()
-        self._rollout_start = now
+    def _after_update(self) -> None:
+        if len(self.rows) % self.save_every == 0:  # after the update: a resumed run repeats no rollout
+            self.save()
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals["rewards"], self.locals["dones"]
@@ -171,9 +204,8 @@ class TrainingLog(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        now = time.perf_counter()
-        self.rollout_seconds += now - self._rollout_start
-        self._update_start = now
+        super()._on_rollout_end()
+        now = self._update_start
         rate = (self.num_timesteps - self._steps_at_mark) / max(now - self._mark, 1e-9)
         self._mark, self._steps_at_mark = now, self.num_timesteps
         row = {"timesteps": self.num_timesteps, "episodes": self.episodes, "steps_per_second": round(rate, 1)}
@@ -186,8 +218,7 @@ class TrainingLog(BaseCallback):
             )
 
     def _on_training_end(self) -> None:
-        if self._update_start:
-            self.update_seconds += time.perf_counter() - self._update_start
+        super()._on_training_end()
         if self._bar is not None:
             self._bar.close()
 
@@ -252,8 +283,8 @@ def run_agent(
     """Train one agent; returns the metrics written to `report_dir/metrics.json`."""
     t0 = time.perf_counter()
     model_path, report_dir = Path(model_path), Path(report_dir)
-    if params.threads:
-        torch.set_num_threads(params.threads)
+    threads = update_threads(params)
+    torch.set_num_threads(threads)  # the checkpoints' embedding too
     env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path)
     mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
     key = run_fingerprint(
@@ -290,7 +321,7 @@ def run_agent(
         save_model(model, ckpt_zip)
         write_json(ckpt_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
 
-    log = TrainingLog(rows, params.total_timesteps, params.save_every, save_checkpoint, progress)
+    log = TrainingLog(rows, params.total_timesteps, params.save_every, save_checkpoint, progress, threads)
     remaining = params.total_timesteps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
@@ -310,7 +341,7 @@ def run_agent(
         "rollout_seconds": round(rollout_seconds, 3),
         "update_seconds": round(update_seconds, 3),
         "steps_per_second": round(model.num_timesteps / max(train_seconds, 1e-9), 1),
-        "threads": torch.get_num_threads(),
+        "update_threads": threads,
     }
     write_json(report_dir / "metrics.json", metrics)
     ckpt_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
