@@ -101,7 +101,9 @@ stages:
       reward: [sparse, vae, tdc]
     cmd: python -m stages.agent ${item.dataset} ${item.reward}
     deps:
-      - stages/agent
+      - stages/agent/train.py
+      - stages/agent/policy.py
+      - stages/agent/vec_env.py
       - stages/task
       - stages/world/batched.py
       - stages/world/maze.py
