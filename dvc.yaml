@@ -135,8 +135,14 @@ metrics:
   - reports/encoders/maze16_1k/vae/metrics.json
   - reports/encoders/maze16_10k/tdc/metrics.json
   - reports/encoders/maze16_10k/vae/metrics.json
+  - reports/agents/maze8_10k/sparse/metrics.json
+  - reports/agents/maze8_10k/vae/metrics.json
+  - reports/agents/maze8_10k/tdc/metrics.json
+  - reports/agents/maze16_10k/sparse/metrics.json
+  - reports/agents/maze16_10k/vae/metrics.json
+  - reports/agents/maze16_10k/tdc/metrics.json
 
-# Encoder curves and pictures, listed per dataset (top-level entries take no foreach).
+# Encoder and agent curves and pictures, listed per dataset (top-level entries take no foreach).
 plots:
   - TDC accuracy:
       x: epoch
@@ -159,6 +165,33 @@ plots:
         reports/encoders/maze8_10k/vae/curves.tsv: [train_loss, val_loss]
         reports/encoders/maze16_1k/vae/curves.tsv: [train_loss, val_loss]
         reports/encoders/maze16_10k/vae/curves.tsv: [train_loss, val_loss]
+  - Agent mean steps per solved maze (Figures 8-10):
+      x: timesteps
+      y:
+        reports/agents/maze8_10k/sparse/curves.tsv: mean_steps_per_maze
+        reports/agents/maze8_10k/vae/curves.tsv: mean_steps_per_maze
+        reports/agents/maze8_10k/tdc/curves.tsv: mean_steps_per_maze
+        reports/agents/maze16_10k/sparse/curves.tsv: mean_steps_per_maze
+        reports/agents/maze16_10k/vae/curves.tsv: mean_steps_per_maze
+        reports/agents/maze16_10k/tdc/curves.tsv: mean_steps_per_maze
+  - Agent max checkpoint crossed (Figure 11):
+      x: timesteps
+      y:
+        reports/agents/maze8_10k/sparse/curves.tsv: max_checkpoint
+        reports/agents/maze8_10k/vae/curves.tsv: max_checkpoint
+        reports/agents/maze8_10k/tdc/curves.tsv: max_checkpoint
+        reports/agents/maze16_10k/sparse/curves.tsv: max_checkpoint
+        reports/agents/maze16_10k/vae/curves.tsv: max_checkpoint
+        reports/agents/maze16_10k/tdc/curves.tsv: max_checkpoint
+  - Agent mazes solved per episode:
+      x: timesteps
+      y:
+        reports/agents/maze8_10k/sparse/curves.tsv: mazes_solved
+        reports/agents/maze8_10k/vae/curves.tsv: mazes_solved
+        reports/agents/maze8_10k/tdc/curves.tsv: mazes_solved
+        reports/agents/maze16_10k/sparse/curves.tsv: mazes_solved
+        reports/agents/maze16_10k/vae/curves.tsv: mazes_solved
+        reports/agents/maze16_10k/tdc/curves.tsv: mazes_solved
   - reports/encoders/maze8_1k/tdc/confusion.png
   - reports/encoders/maze8_1k/vae/reconstructions.png
   - reports/encoders/maze8_10k/tdc/confusion.png
