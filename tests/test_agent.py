@@ -1,6 +1,7 @@
 """Stage `agent`: smoke runs of each reward, the logged episode figures, resume, determinism, bad input."""
 
 import copy
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -115,7 +116,8 @@ def test_logged_figures_of_a_do_nothing_policy(world):
     assert logged_row(env, [[done_action] * 3] * (TASK.time_limit - 1))["episodes"] == 0
 
 
-def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, monkeypatch):
+def interrupt_at_third_rollout(monkeypatch):
+    """Make the next run stop (KeyboardInterrupt) as its third rollout ends: its checkpoint holds two."""
     original = TrainingLog._on_rollout_end
 
     def crash_at_third(self):
@@ -124,32 +126,33 @@ def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, mo
             raise KeyboardInterrupt
 
     monkeypatch.setattr(TrainingLog, "_on_rollout_end", crash_at_third)
+
+
+def curves(out, timing=False):
+    """curves.tsv's rows, without the timing column unless asked."""
+    rows = [line.split("\t") for line in (out / "rep/curves.tsv").read_text().splitlines()]
+    return rows if timing else [r[:-1] for r in rows]
+
+
+def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, monkeypatch):
+    interrupt_at_third_rollout(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         train(world, tmp_path, "tdc")
     out = tmp_path / "tdc"
     assert (out / ".checkpoint.zip").exists() and not (out / "model.zip").exists()
-    monkeypatch.setattr(TrainingLog, "_on_rollout_end", original)
+    saved = json.loads((out / ".checkpoint.json").read_text())["rows"]
+    monkeypatch.undo()
     m = train(world, tmp_path, "tdc")
     assert m["timesteps"] == 256
-    steps = [int(x.split("\t")[0]) for x in (out / "rep/curves.tsv").read_text().splitlines()[1:]]
-    assert steps == [64, 128, 192, 256]  # the checkpoint held two rollouts; the resumed run added two
+    rows = curves(out, timing=True)[1:]
+    assert [int(r[0]) for r in rows] == [64, 128, 192, 256]  # two rollouts from the checkpoint, two resumed
+    # The first two rows are the checkpoint's, timing included (a fresh start would time them anew).
+    assert [float(r[-1]) for r in rows[:2]] == [r["steps_per_second"] for r in saved]
     assert not (out / ".checkpoint.zip").exists()
 
 
-def curves(out):
-    """curves.tsv without its timing column."""
-    return [line.split("\t")[:-1] for line in (out / "rep/curves.tsv").read_text().splitlines()]
-
-
 def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatch):
-    original = TrainingLog._on_rollout_end
-
-    def crash_at_third(self):
-        original(self)
-        if len(self.rows) == 3:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(TrainingLog, "_on_rollout_end", crash_at_third)
+    interrupt_at_third_rollout(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         train(world, tmp_path / "a", "sparse")
     monkeypatch.undo()
