@@ -104,6 +104,7 @@ stages:
       - stages/agent/train.py
       - stages/agent/policy.py
       - stages/agent/vec_env.py
+      - stages/plots.py
       - stages/task
       - stages/world/batched.py
       - stages/world/maze.py

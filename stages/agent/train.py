@@ -45,6 +45,7 @@ from stages.atomic import atomic_path, write_json
 from stages.encoders import EncoderFileError, load_encoder
 from stages.params import AgentParams, DatasetParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
+from stages.plots import Series, line_panels
 from stages.records import read_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
 
@@ -377,28 +378,14 @@ def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetP
 
 def curves_png(path: Path, rows: list[dict], title: str) -> None:
     """Steps per solved maze and max checkpoint crossed against timesteps, one picture."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    w, h, pad = 640, 220, 44
-    img = Image.new("RGB", (w, 2 * h + 24), "white")
-    draw, font = ImageDraw.Draw(img), ImageFont.load_default()
-    draw.text((8, 4), title, fill="black", font=font)
-    top_x = max((r["timesteps"] for r in rows), default=1)
-    for k, (col, label) in enumerate(
-        [("mean_steps_per_maze", "mean steps per solved maze"), ("max_checkpoint", "max checkpoint crossed")]
-    ):
-        y0 = 24 + k * h
-        pts = [(r["timesteps"], r[col]) for r in rows if r[col] is not None]
-        top_y = max((v for _, v in pts), default=1) or 1
-        box = (pad, y0 + 16, w - 12, y0 + h - 24)
-        draw.rectangle(box, outline="black")
-        draw.text((pad, y0 + 2), f"{label} (max {top_y:g})", fill="black", font=font)
-        draw.text((w - 120, y0 + h - 20), f"timesteps (to {top_x:,})", fill="black", font=font)
-        xy = [(box[0] + (box[2] - box[0]) * x / top_x, box[3] - (box[3] - box[1]) * v / top_y) for x, v in pts]
-        if len(xy) > 1:
-            draw.line(xy, fill=(31, 119, 180), width=2)
-    with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG")
+    panels = [
+        (label, [Series([(r["timesteps"], r[col]) for r in rows if r[col] is not None])])
+        for col, label in [
+            ("mean_steps_per_maze", "mean steps per solved maze"),
+            ("max_checkpoint", "max checkpoint crossed"),
+        ]
+    ]
+    line_panels(path, title, panels, "timesteps", x_max=max((r["timesteps"] for r in rows), default=1))
 
 
 def main(argv: list[str] | None = None) -> None:
