@@ -93,6 +93,29 @@ stages:
         - reports/encoders/${key}/vae:
             cache: false
 
+  analysis:
+    foreach: ${datasets}
+    do:
+      cmd: python -m stages.analysis ${key}
+      deps:
+        - stages/analysis.py
+        - stages/plots.py
+        - stages/expert/oracle.py
+        - stages/expert/bfs.py
+        - stages/encoders/files.py
+        - stages/encoders/networks.py
+        - stages/records.py
+        - data/demos/${key}/frames.parquet
+        - data/demos/${key}/mazes.parquet
+        - data/pairs/${key}
+        - data/encoders/${key}/tdc.pt
+        - data/encoders/${key}/vae.pt
+      params:
+        - analysis
+      outs:
+        - reports/analysis/${key}:
+            cache: false
+
   agent:
     # Both encoder files are deps of every run, `sparse` included: a matrix cannot give one
     # reward fewer deps. So retraining an encoder reruns the sparse baselines too.
@@ -136,6 +159,10 @@ metrics:
   - reports/encoders/maze16_1k/vae/metrics.json
   - reports/encoders/maze16_10k/tdc/metrics.json
   - reports/encoders/maze16_10k/vae/metrics.json
+  - reports/analysis/maze8_1k/metrics.json
+  - reports/analysis/maze8_10k/metrics.json
+  - reports/analysis/maze16_1k/metrics.json
+  - reports/analysis/maze16_10k/metrics.json
   - reports/agents/maze8_10k/sparse/metrics.json
   - reports/agents/maze8_10k/vae/metrics.json
   - reports/agents/maze8_10k/tdc/metrics.json
@@ -193,6 +220,13 @@ plots:
         reports/agents/maze16_10k/sparse/curves.tsv: mazes_solved
         reports/agents/maze16_10k/vae/curves.tsv: mazes_solved
         reports/agents/maze16_10k/tdc/curves.tsv: mazes_solved
+  - Analysis cosine distance against time difference (test mazes):
+      x: dt
+      y:
+        reports/analysis/maze8_1k/distance_vs_time.tsv: [tdc_mean, vae_mean, raw_mean]
+        reports/analysis/maze8_10k/distance_vs_time.tsv: [tdc_mean, vae_mean, raw_mean]
+        reports/analysis/maze16_1k/distance_vs_time.tsv: [tdc_mean, vae_mean, raw_mean]
+        reports/analysis/maze16_10k/distance_vs_time.tsv: [tdc_mean, vae_mean, raw_mean]
   - reports/encoders/maze8_1k/tdc/confusion.png
   - reports/encoders/maze8_1k/vae/reconstructions.png
   - reports/encoders/maze8_10k/tdc/confusion.png
@@ -201,3 +235,11 @@ plots:
   - reports/encoders/maze16_1k/vae/reconstructions.png
   - reports/encoders/maze16_10k/tdc/confusion.png
   - reports/encoders/maze16_10k/vae/reconstructions.png
+  - reports/analysis/maze8_1k/distance_vs_time.png
+  - reports/analysis/maze8_1k/pca.png
+  - reports/analysis/maze8_10k/distance_vs_time.png
+  - reports/analysis/maze8_10k/pca.png
+  - reports/analysis/maze16_1k/distance_vs_time.png
+  - reports/analysis/maze16_1k/pca.png
+  - reports/analysis/maze16_10k/distance_vs_time.png
+  - reports/analysis/maze16_10k/pca.png

@@ -73,6 +73,15 @@ vae:
   eval_batch_size: 2048
   seed: 0
 
+# The analysis (stages/analysis.py): is embedding distance a measure of temporal distance?
+# The paper's Table 2 sampling: triplets per maze x mazes for k, pairs for rho.
+analysis:
+  mazes: 200
+  triplets_per_maze: 100000
+  pairs: 100000
+  pca_mazes: 4          # test mazes in the PCA picture
+  seed: 0
+
 # The agent (stages/agent/): stable-baselines3 PPO on the maze sequence, one run per
 # dataset x reward (sparse, vae, tdc). The paper's §4.2 gives GAE, lr 2.5e-4 decayed
 # linearly, "gradient clipping at 0.1" and 16 processes; the rest is the Atari recipe of

@@ -143,6 +143,19 @@ class TaskParams:
 
 
 @dataclass(frozen=True)
+class AnalysisParams:
+    """Stage `analysis`: embedding distance against temporal distance (the paper's Table 2)."""
+
+    mazes: int = spec(
+        200, lo=1, hi=1_000_000, help="mazes drawn per split for k and the within-maze pairs (the paper: 200)"
+    )
+    triplets_per_maze: int = spec(100_000, lo=1, hi=100_000_000, help="triplets per maze for k (the paper: 100 000)")
+    pairs: int = spec(100_000, lo=2, hi=100_000_000, help="pairs per pair set for ρ (the paper: 100 000)")
+    pca_mazes: int = spec(4, lo=1, hi=100, help="test mazes drawn in the PCA picture")
+    seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the draws of mazes, triplets and pairs")
+
+
+@dataclass(frozen=True)
 class PolicyParams:
     """The agent's network (stages/agent/policy.py): sized so that it does not make PPO slow on a CPU."""
 
@@ -261,6 +274,7 @@ class Params:
     task: TaskParams = spec(TaskParams(), help="the maze-sequence task the agent plays")
     tdc: TdcParams = spec(TdcParams(), help="stage tdc")
     vae: VaeParams = spec(VaeParams(), help="stage vae")
+    analysis: AnalysisParams = spec(AnalysisParams(), help="stage analysis")
     agent: AgentParams = spec(AgentParams(), help="stage agent")
 
     def check(self, where: str) -> None:

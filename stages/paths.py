@@ -43,6 +43,10 @@ class DatasetPaths:
     def encoder_reports(self, kind: str) -> Path:
         return self.root / "reports/encoders" / self.name / kind
 
+    @property
+    def analysis_reports(self) -> Path:
+        return self.root / "reports/analysis" / self.name
+
     def agent_model(self, reward: str) -> Path:
         """`reward`: sparse, vae or tdc."""
         return self.root / "data/agents" / self.name / reward / "model.zip"

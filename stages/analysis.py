@@ -1,0 +1,308 @@
+"""Stage `analysis`: is distance in an embedding a measure of temporal distance? (the paper's §5.1, Table 2)
+
+For three representations of a frame (the TDC embedding φ, the VAE's latent mean, and the raw
+observation: the W·W·3 encoded grid as a float vector), on `mazes` mazes drawn from the test split
+(never trained on) and, to show the gap, from the train split:
+
+- k: the fraction of triplets of frames of one maze whose distances obey the triangle inequality
+  d(a, c) ≤ d(a, b) + d(b, c); `triplets_per_maze` triplets a maze (three frames drawn uniformly,
+  put in time order a ≤ b ≤ c, so the tested side spans the other two). For the cosine distance
+  1 − cos (not a metric, so k < 1 can happen: the paper's k), also with the three frames in the
+  order drawn (`cosine_any_order`: the paper does not say which), and for the Euclidean distance
+  (a metric: k = 1 checks the computation).
+- ρ: the Pearson (and Spearman) correlation of the cosine distance with the time difference b − a
+  (the paper's ρ_emb,bfs and ρ_raw,bfs), on two pair sets. `pair_task`: the pairs stage's own
+  pairs (test: the whole test split, differences up to 10 in uniform buckets, cross-maze pairs
+  included: the paper's setting; train: the train pairs of the drawn train mazes). `within_maze`:
+  `pairs` pairs of frames of one drawn maze at any difference, beyond what the TDC was trained
+  on. On each set's same-maze pairs also against the expert's BFS distance between the two
+  states (the ground truth "bfs" names; on the action-optimal video it equals b − a).
+
+    python -m stages.analysis maze16_10k          # what `dvc repro` runs
+
+Writes `reports/analysis/<dataset>/`: metrics.json; distance_vs_time.tsv and .png (within-maze
+cosine distance against time difference, mean ± std per difference, test mazes); pca.png (a 2-D
+PCA of the TDC embeddings of a few test mazes' frames, each maze's trajectory a line from blue at
+its start to red at its goal).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from stages.atomic import atomic_path, write_json
+from stages.encoders import Encoder, EncoderFileError, load_encoder
+from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
+from stages.pairs import read_pairs
+from stages.params import AnalysisParams, DatasetParams, load_params, stage_parser
+from stages.paths import DatasetPaths
+from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
+from stages.records import Frames, read_frames, read_mazes
+
+REPRESENTATIONS = ("tdc", "vae", "raw")
+#: The paper's Table 2 by grid size (its k is the cosine one; its ρ are Pearson, against the time difference).
+PAPER_TABLE2 = {8: {"k": 1.0, "rho_emb": 0.739, "rho_raw": 0.314}, 16: {"k": 0.99, "rho_emb": 0.856, "rho_raw": 0.640}}
+
+
+def unit_rows(z: np.ndarray) -> np.ndarray:
+    """Rows scaled to length 1 (float64; a zero row stays zero)."""
+    z = np.asarray(z, dtype=np.float64)
+    norm = np.linalg.norm(z, axis=1, keepdims=True)
+    return z / np.where(norm > 0, norm, 1.0)
+
+
+def distance_matrices(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cosine, Euclidean) distances between all rows of z, float64[L, L], zero diagonals."""
+    u = unit_rows(z)
+    cosine = 1.0 - u @ u.T
+    np.fill_diagonal(cosine, 0.0)
+    z = np.asarray(z, dtype=np.float64)
+    euclid = np.sqrt(((z[:, None, :] - z[None, :, :]) ** 2).sum(-1))
+    return cosine, euclid
+
+
+def triangle_fraction(d: np.ndarray, triplets: np.ndarray) -> float:
+    """Fraction of triplets (a, b, c) (rows of int[T, 3]) with d[a, c] ≤ d[a, b] + d[b, c].
+    A float64 rounding margin (1e-12 relative) keeps exact equalities (a = b, collinear points) in."""
+    a, b, c = triplets.T
+    rhs = d[a, b] + d[b, c]
+    return float(np.mean(d[a, c] <= rhs + 1e-12 * np.maximum(rhs, 1.0)))
+
+
+def correlations(distance: np.ndarray, truth: np.ndarray) -> dict:
+    """Pearson and Spearman correlation of a distance with a ground truth (None where one is constant)."""
+    x, y = np.asarray(distance, np.float64), np.asarray(truth, np.float64)
+    if len(x) < 2 or x.std() == 0 or y.std() == 0:
+        return {"pearson": None, "spearman": None}
+    rank = lambda v: pd.Series(v).rank(method="average").to_numpy()  # noqa: E731
+    return {
+        "pearson": round(float(np.corrcoef(x, y)[0, 1]), 4),
+        "spearman": round(float(np.corrcoef(rank(x), rank(y))[0, 1]), 4),
+    }
+
+
+def check_encoder(path: Path, kind: str, grid_size: int) -> Encoder:
+    """The encoder file of `kind`, for this grid size, or EncoderFileError naming the file."""
+    encoder = load_encoder(path, device="cpu")
+    if encoder.config.kind != kind:
+        raise EncoderFileError(f"{path}: a {encoder.config.kind} encoder, expected the {kind} encoder")
+    if encoder.grid_size != grid_size:
+        raise EncoderFileError(
+            f"{path}: encoder for {encoder.grid_size}x{encoder.grid_size} grids, the dataset is {grid_size}x{grid_size}"
+        )
+    return encoder
+
+
+class Embedded:
+    """Each representation of a set of frames, computed once; rows looked up by frame index."""
+
+    def __init__(self, frames: Frames, index: np.ndarray, encoders: dict[str, Encoder]):
+        self.index = np.unique(index)
+        obs = frames.obs[self.index]
+        self.z = {kind: enc(obs) for kind, enc in encoders.items()}
+        self.z["raw"] = obs.reshape(len(obs), -1).astype(np.float32)
+        self.unit = {kind: unit_rows(z) for kind, z in self.z.items()}
+
+    def rows(self, kind: str, frames: np.ndarray, unit: bool = False) -> np.ndarray:
+        table = self.unit[kind] if unit else self.z[kind]
+        return table[np.searchsorted(self.index, frames)]
+
+    def cosine(self, kind: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return 1.0 - (self.rows(kind, a, True) * self.rows(kind, b, True)).sum(1)
+
+
+def bfs_distances(frames: Frames, first_frame: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The expert's shortest-path distance from frame a's state to frame b's (same maze, a ≤ b)."""
+    mazes = np.unique(frames.maze_id[a])
+    state = np.zeros(len(frames), np.int64)
+    to_goal = np.zeros(len(frames), np.int32)
+    bounds = np.append(first_frame, len(frames))
+    for m in mazes:  # one backward BFS a maze: only the mazes these pairs touch
+        lo, hi = bounds[m], bounds[m + 1]
+        state[lo:hi], to_goal[lo:hi], _ = maze_facts(frames.obs[lo:hi], cap=0)
+    return within_maze_distance(frames, FrameFacts(state, to_goal, to_goal), first_frame, a, b)
+
+
+def pair_set_figures(emb: Embedded, frames: Frames, first_frame: np.ndarray, a: np.ndarray, b: np.ndarray) -> dict:
+    """ρ of each representation's cosine distance with b − a (all pairs) and with the BFS distance (same-maze pairs)."""
+    same = frames.maze_id[a] == frames.maze_id[b]
+    bfs = bfs_distances(frames, first_frame, a[same], b[same])
+    out = {"pairs": len(a), "same_maze_pairs": int(same.sum()), "max_dt": int((b - a).max())}
+    for kind in REPRESENTATIONS:
+        d = emb.cosine(kind, a, b)
+        vs_dt, vs_bfs = correlations(d, b - a), correlations(d[same], bfs)
+        out[kind] = {"pearson_dt": vs_dt["pearson"], "spearman_dt": vs_dt["spearman"],
+                     "pearson_bfs": vs_bfs["pearson"], "spearman_bfs": vs_bfs["spearman"]}  # fmt: skip
+    out["bfs_equals_dt"] = bool(np.array_equal(bfs, (b - a)[same]))
+    return out
+
+
+def analyse_split(
+    frames: Frames, first_frame: np.ndarray, lengths: np.ndarray, mazes: np.ndarray, task_pairs, encoders,
+    params: AnalysisParams, rng: np.random.Generator,
+) -> tuple[dict, Embedded, np.ndarray, np.ndarray]:  # fmt: skip
+    """One split's figures; also its embeddings and the within-maze pairs (for the plots)."""
+    # Within-maze pairs at any difference: a drawn maze, then two of its frames in time order.
+    m = rng.choice(mazes, params.pairs)
+    ab = np.sort(rng.integers(0, lengths[m][:, None], (params.pairs, 2)), axis=1)
+    a_in, b_in = first_frame[m] + ab[:, 0], first_frame[m] + ab[:, 1]
+    a_task, b_task = task_pairs
+    maze_frames = np.concatenate([np.arange(first_frame[i], first_frame[i] + lengths[i]) for i in mazes])
+    emb = Embedded(frames, np.concatenate([maze_frames, a_in, b_in, a_task, b_task]), encoders)
+
+    k = {kind: {"cosine": [], "euclidean": [], "cosine_any_order": []} for kind in REPRESENTATIONS}
+    for i in mazes:
+        f = np.arange(first_frame[i], first_frame[i] + lengths[i])
+        drawn = rng.integers(0, len(f), (params.triplets_per_maze, 3))
+        triplets = np.sort(drawn, axis=1)
+        for kind in REPRESENTATIONS:
+            cosine, euclid = distance_matrices(emb.rows(kind, f))
+            k[kind]["cosine"].append(triangle_fraction(cosine, triplets))
+            k[kind]["euclidean"].append(triangle_fraction(euclid, triplets))
+            k[kind]["cosine_any_order"].append(triangle_fraction(cosine, drawn))
+    figures = {
+        "mazes": len(mazes),
+        "k": {kind: {d: round(float(np.mean(v)), 6) for d, v in ks.items()} for kind, ks in k.items()},
+        "rho": {
+            "pair_task": pair_set_figures(emb, frames, first_frame, a_task, b_task),
+            "within_maze": pair_set_figures(emb, frames, first_frame, a_in, b_in),
+        },
+    }
+    return figures, emb, a_in, b_in
+
+
+def split_mazes(pairs_dir: Path, split: str) -> np.ndarray:
+    """The mazes a split's pairs come from."""
+    p = read_pairs(Path(pairs_dir) / split)
+    return np.unique(np.concatenate([p.maze_a, p.maze_b]))
+
+
+def run_analysis(
+    dataset: DatasetParams,
+    params: AnalysisParams,
+    demos_dir: Path,
+    pairs_dir: Path,
+    tdc_path: Path,
+    vae_path: Path,
+    report_dir: Path,
+    progress: bool = False,
+) -> dict:
+    """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
+    encoders = {
+        kind: check_encoder(Path(p), kind, dataset.grid_size) for kind, p in (("tdc", tdc_path), ("vae", vae_path))
+    }
+    frames = read_frames(Path(demos_dir) / "frames.parquet")
+    mazes_table = read_mazes(Path(demos_dir) / "mazes.parquet")
+    if frames.grid_size != dataset.grid_size:
+        raise ValueError(
+            f"{demos_dir}: {frames.grid_size}x{frames.grid_size} frames, the dataset is {dataset.grid_size}"
+        )
+    first_frame = mazes_table.first_frame.to_numpy().astype(np.int64)
+    lengths = np.diff(np.append(first_frame, len(frames)))
+    rng = np.random.default_rng(params.seed)
+    metrics = {"dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes}}
+    plots = None
+    for split in tqdm(("test", "train"), desc="analysis", disable=not progress):
+        pool = split_mazes(pairs_dir, split)
+        mazes = np.sort(rng.choice(pool, min(params.mazes, len(pool)), replace=False))
+        p = read_pairs(Path(pairs_dir) / split, len(frames))
+        keep = np.ones(len(p), bool) if split == "test" else np.isin(p.maze_a, mazes) & np.isin(p.maze_b, mazes)
+        rows = np.flatnonzero(keep)
+        if len(rows) > params.pairs:
+            rows = np.sort(rng.choice(rows, params.pairs, replace=False))
+        figures, emb, a_in, b_in = analyse_split(
+            frames, first_frame, lengths, mazes, (p.a[rows], p.b[rows]), encoders, params, rng
+        )
+        metrics[split] = figures
+        if split == "test":
+            plots = (emb, a_in, b_in, mazes[: params.pca_mazes])
+    metrics["paper_table2"] = PAPER_TABLE2[dataset.grid_size]
+    metrics["params"] = asdict(params)
+
+    report_dir = Path(report_dir)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    emb, a_in, b_in, pca_mazes = plots
+    table = distance_by_time(emb, a_in, b_in)
+    with atomic_path(report_dir / "distance_vs_time.tsv") as tmp:
+        table.to_csv(tmp, sep="\t", index=False, float_format="%.6g")
+    name = f"{dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}"
+    panels = [
+        (f"{kind} cosine distance, mean +- std", [Series(
+            list(zip(table.dt, table[f"{kind}_mean"])), color,
+            list(zip(table.dt, (table[f"{kind}_mean"] - table[f"{kind}_std"]).clip(lower=0),
+                     table[f"{kind}_mean"] + table[f"{kind}_std"])),
+        )])
+        for kind, color in zip(REPRESENTATIONS, (BLUE, ORANGE, GREEN))
+    ]  # fmt: skip
+    line_panels(
+        report_dir / "distance_vs_time.png", f"{name}: test mazes, frames of one maze", panels, "time difference"
+    )
+    pca_png(report_dir / "pca.png", emb, frames, first_frame, lengths, pca_mazes, f"{name}: TDC embeddings, PCA")
+    write_json(report_dir / "metrics.json", metrics)
+    return metrics
+
+
+def distance_by_time(emb: Embedded, a: np.ndarray, b: np.ndarray) -> pd.DataFrame:
+    """Per time difference: pairs, and each representation's mean and std of cosine distance."""
+    table = pd.DataFrame({"dt": b - a})
+    for kind in REPRESENTATIONS:
+        table[kind] = emb.cosine(kind, a, b)
+    grouped = table.groupby("dt")
+    out = grouped.size().rename("pairs").reset_index()
+    for kind in REPRESENTATIONS:
+        out[f"{kind}_mean"] = grouped[kind].mean().to_numpy()
+        out[f"{kind}_std"] = grouped[kind].std(ddof=0).to_numpy()
+    return out
+
+
+def pca_png(path: Path, emb: Embedded, frames, first_frame, lengths, mazes, title: str) -> None:
+    """The first two principal components of the TDC embeddings of `mazes`' frames; a line per maze."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    per_maze = [np.arange(first_frame[m], first_frame[m] + lengths[m]) for m in mazes]
+    z = emb.rows("tdc", np.concatenate(per_maze)).astype(np.float64)
+    z -= z.mean(0)
+    _, _, vt = np.linalg.svd(z, full_matrices=False)
+    xy = z @ vt[:2].T
+    size, pad = 480, 24
+    lo, hi = xy.min(0), xy.max(0)
+    scale = (size - 2 * pad) / np.maximum(hi - lo, 1e-9)
+    px = pad + (xy - lo) * scale
+    img = Image.new("RGB", (size, size + 20), "white")
+    draw = ImageDraw.Draw(img)
+    draw.text((8, 4), title, fill="black", font=ImageFont.load_default())
+    start = 0
+    for f in per_maze:
+        pts = [(float(x), float(y) + 20) for x, y in px[start : start + len(f)]]
+        start += len(f)
+        draw.line(pts, fill=(160, 160, 160), width=1)
+        for t, (x, y) in enumerate(pts):
+            s = t / max(len(pts) - 1, 1)  # blue at the maze's start, red at its goal
+            draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=(int(255 * s), 40, int(255 * (1 - s))))
+    with atomic_path(path) as tmp:
+        img.save(tmp, format="PNG")
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = stage_parser(__doc__).parse_args(argv)
+    params = load_params(args.params)
+    paths = DatasetPaths(args.dataset)
+    m = run_analysis(
+        params.dataset(args.dataset), params.analysis, paths.demos, paths.pairs,
+        paths.encoder("tdc"), paths.encoder("vae"), paths.analysis_reports, progress=True,
+    )  # fmt: skip
+    t = m["test"]
+    print(
+        f"{args.dataset} test mazes: k (cosine) tdc {t['k']['tdc']['cosine']}, vae {t['k']['vae']['cosine']}, "
+        f"raw {t['k']['raw']['cosine']}; rho (pair task) tdc {t['rho']['pair_task']['tdc']['pearson_dt']}, "
+        f"raw {t['rho']['pair_task']['raw']['pearson_dt']}; paper {m['paper_table2']}"
+    )
+
+
+if __name__ == "__main__":
+    main()

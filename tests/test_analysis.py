@@ -1,0 +1,111 @@
+"""Stage `analysis`: k and ρ on known geometry, the Euclidean k, a smoke run, bad encoder files."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from stages.analysis import correlations, distance_matrices, run_analysis, triangle_fraction
+from stages.demos import run_demos
+from stages.encoders import EncoderFileError, save_encoder
+from stages.encoders.networks import NetConfig, build_network
+from stages.pairs import run_pairs
+from stages.params import AnalysisParams, DatasetParams, DemosParams, PairsParams, SplitSizes
+
+TINY = AnalysisParams(mazes=3, triplets_per_maze=500, pairs=400, pca_mazes=2)
+
+
+def test_points_on_a_line_are_collinear_and_perfectly_correlated():
+    t = np.arange(10.0)
+    z = np.stack([2.0 * t + 1.0, np.zeros(10)], axis=1)  # on a line, not through the origin
+    _, euclid = distance_matrices(z)
+    np.testing.assert_allclose(euclid, 2.0 * np.abs(t[:, None] - t[None, :]))
+    ordered = np.array([[0, 3, 9], [2, 2, 5], [1, 4, 8]])  # a ≤ b ≤ c: d(a, c) = d(a, b) + d(b, c) exactly
+    assert triangle_fraction(euclid, ordered) == 1.0
+    a, b = np.triu_indices(10, 1)
+    assert correlations(euclid[a, b], b - a) == {"pearson": 1.0, "spearman": 1.0}
+
+
+def test_points_on_a_circle_break_the_cosine_triangle_inequality_as_computed_by_hand():
+    step = 0.1  # radians between consecutive frames
+    theta = step * np.arange(12)
+    cosine, _ = distance_matrices(np.stack([np.cos(theta), np.sin(theta)], axis=1))
+    np.testing.assert_allclose(cosine, 1 - np.cos(theta[:, None] - theta[None, :]), atol=1e-12)
+    # 1 − cos 2x > 2 (1 − cos x) for x < π/2: three evenly spaced frames break it; a repeated frame never does.
+    assert triangle_fraction(cosine, np.array([[0, 1, 2], [3, 5, 7], [4, 4, 9], [2, 6, 6]])) == 0.5
+    a, b = np.triu_indices(12, 1)
+    x, y = 1 - np.cos(step * (b - a)), (b - a).astype(float)
+    by_hand = ((x - x.mean()) * (y - y.mean())).sum() / np.sqrt(
+        ((x - x.mean()) ** 2).sum() * ((y - y.mean()) ** 2).sum()
+    )
+    rho = correlations(x, y)
+    assert rho["pearson"] == pytest.approx(by_hand, abs=1e-4) and rho["pearson"] < 1
+    assert rho["spearman"] == 1.0  # 1 − cos(step · dt) grows with dt up to π
+
+
+def test_euclidean_k_is_one_on_random_embeddings_and_a_representation_matches_itself():
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal((40, 32)).astype(np.float32)
+    cosine, euclid = distance_matrices(z)
+    triplets = rng.integers(0, 40, (20_000, 3))
+    assert triangle_fraction(euclid, triplets) == 1.0
+    assert triangle_fraction(euclid, np.sort(triplets, axis=1)) == 1.0
+    assert correlations(cosine.ravel(), cosine.ravel()) == {"pearson": 1.0, "spearman": 1.0}
+    assert correlations(np.ones(5), np.arange(5)) == {"pearson": None, "spearman": None}
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """Tiny demos and pairs (the real stages) and untrained tiny encoders of both kinds, both grid sizes."""
+    root = tmp_path_factory.mktemp("analysis")
+    ds = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=5)
+    run_demos(ds, DemosParams(image_mazes=0), root / "demos", root / "demos.json")
+    pairs = PairsParams(sizes=SplitSizes(train=1200, val=300, test=300), shard_rows=1000, seed=1)
+    run_pairs(ds, pairs, root / "demos/frames.parquet", root / "pairs", root / "pairs.json")
+    files = {}
+    for kind, size, dim in (("tdc", 8, 8), ("vae", 8, 4), ("tdc", 16, 8)):
+        cfg = NetConfig(kind=kind, grid_size=size, channels=4, embedding_dim=dim)
+        torch.manual_seed(0)
+        files[kind, size] = root / f"{kind}{size}.pt"
+        save_encoder(files[kind, size], build_network(cfg), cfg, {})
+    return ds, root, files
+
+
+def analyse(world, out, tdc=None, vae=None, params=TINY):
+    ds, root, files = world
+    tdc, vae = tdc or files["tdc", 8], vae or files["vae", 8]
+    return run_analysis(ds, params, root / "demos", root / "pairs", tdc, vae, out)
+
+
+def test_a_tiny_run_writes_every_figure_and_repeats_itself(world, tmp_path):
+    m = analyse(world, tmp_path / "a")
+    assert {p.name for p in (tmp_path / "a").iterdir()} == {
+        "metrics.json", "distance_vs_time.tsv", "distance_vs_time.png", "pca.png",
+    }  # fmt: skip
+    for split in ("test", "train"):
+        s = m[split]
+        assert s["mazes"] == 3
+        for kind in ("tdc", "vae", "raw"):
+            assert s["k"][kind]["euclidean"] == 1.0 and 0 < s["k"][kind]["cosine"] <= 1
+            for pair_set in ("pair_task", "within_maze"):
+                assert -1 <= s["rho"][pair_set][kind]["pearson_dt"] <= 1
+        assert s["rho"]["within_maze"]["bfs_equals_dt"]  # the expert's video is action-optimal
+        assert s["rho"]["within_maze"]["same_maze_pairs"] == TINY.pairs
+    assert m["test"]["rho"]["pair_task"]["pairs"] == 300 and m["test"]["rho"]["pair_task"]["max_dt"] <= 10
+    assert m["paper_table2"] == {"k": 1.0, "rho_emb": 0.739, "rho_raw": 0.314}
+    analyse(world, tmp_path / "b")
+    for name in ("metrics.json", "distance_vs_time.tsv", "pca.png"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    assert json.loads((tmp_path / "a/metrics.json").read_text()) == m
+
+
+def test_a_missing_wrong_size_or_wrong_kind_encoder_is_named(world, tmp_path):
+    _, root, files = world
+    with pytest.raises(EncoderFileError, match="nowhere.pt: no encoder file"):
+        analyse(world, tmp_path / "x", tdc=root / "nowhere.pt")
+    with pytest.raises(EncoderFileError, match="tdc16.pt: encoder for 16x16 grids, the dataset is 8x8"):
+        analyse(world, tmp_path / "x", tdc=files["tdc", 16])
+    with pytest.raises(EncoderFileError, match="tdc8.pt: a tdc encoder, expected the vae encoder"):
+        analyse(world, tmp_path / "x", vae=files["tdc", 8])
+    assert not (tmp_path / "x").exists()
