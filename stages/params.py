@@ -178,7 +178,7 @@ class AgentParams:
     clipping, 16 envs, GAE) and, where it is silent, the Atari recipe of the PPO code it ran
     (ikostrikov/pytorch-a2c-ppo-acktr), except the budget."""
 
-    datasets: list[str] = spec(["maze8_10k", "maze16_10k"], help="datasets whose agents the stage trains")
+    datasets: list[str] = spec([], help="datasets whose agents the stage trains (params.yaml: the two of 10 000 mazes)")
     total_timesteps: int = spec(
         1_000_000, lo=1, hi=10**10, help="env steps per run, all envs counted (the paper: 6 000 000)"
     )
