@@ -104,10 +104,11 @@ agent:
   gae_lambda: 0.95      # recipe (the paper: GAE)
   policy:               # stages/agent/policy.py: one-hot grid -> 2x2 patches -> Linear, twice -> 128; goal -> 64
     net: patch          # or conv: full-resolution 3x3 conv, then two stride-2 convs (slower)
-    channels: [16, 32]
+    channels: [32, 64]  # [16, 32] is faster but learns less (8x8 tdc, 1 M steps: 22 checkpoints, 9 mazes against 28, 12)
     hidden: 128
     goal_features: 64
     net_arch: [64]      # SB3's policy and value heads
+    precision: auto     # the extractor in bf16 where the CPU has bf16 units (1.6x faster updates here)
   save_every: 50        # rollouts between resumable checkpoints
   device: cpu           # a network this small runs faster on the CPU than through CUDA
   threads: 0            # torch threads of PPO's updates, 0 = one per core (rollouts run on one)

@@ -160,10 +160,13 @@ class PolicyParams:
     """The agent's network (stages/agent/policy.py): sized so that it does not make PPO slow on a CPU."""
 
     net: str = spec("patch", choices=("patch", "conv"), help="patch: 2×2 patches → Linear, twice; conv: 3 convs")
-    channels: list[int] = spec([16, 32], help="widths C1, C2 of the grid net's two levels")
+    channels: list[int] = spec([32, 64], help="widths C1, C2 of the grid net's two levels")
     hidden: int = spec(128, lo=1, hi=65536, help="the grid's features: flatten → Linear → this")
     goal_features: int = spec(64, lo=1, hi=65536, help="the goal embedding's features: Linear → this")
     net_arch: list[int] = spec([64], help="SB3's policy and value MLPs after the features, each layer's width")
+    precision: str = spec(
+        "auto", choices=("auto", "fp32", "bf16"), help="the extractor's matmuls; auto: bf16 on bf16 units"
+    )
 
     def check(self, where: str) -> None:
         if len(self.channels) != 2 or min(self.channels) < 1:

@@ -77,6 +77,24 @@ def test_sparse_policy_sees_the_grid_only_and_embedding_policies_the_goal(world)
     assert make_ppo(tdc, TINY).policy.features_extractor.features_dim == 16 + 8
 
 
+@pytest.mark.parametrize("net", ["patch", "conv"])
+def test_the_extractor_in_bf16_is_the_fp32_one_rounded(net):
+    from gymnasium import spaces
+
+    from stages.agent.policy import GridGoalExtractor
+
+    space = spaces.Dict({"grid": spaces.Box(0, 255, (3, 8, 8), np.uint8), "goal": spaces.Box(-1, 1, (8,), np.float32)})
+    torch.manual_seed(0)
+    fp32 = GridGoalExtractor(space, net=net)
+    bf16 = GridGoalExtractor(space, net=net, bf16=True)
+    bf16.load_state_dict(fp32.state_dict())
+    grid = torch.stack([torch.randint(0, v, (4, 8, 8)) for v in (11, 6, 4)], dim=1).float()
+    obs = {"grid": grid, "goal": torch.randn(4, 8)}
+    out = bf16(obs)
+    assert out.dtype == torch.float32 and out.shape == (4, 128 + 64)
+    torch.testing.assert_close(out, fp32(obs), atol=0.05, rtol=0.05)
+
+
 def logged_row(env, actions):
     """Play `actions` (one row per step) through the stage's TrainingLog; the row it logs for that rollout."""
     log = TrainingLog([], 10**6, 10**9, lambda: None, progress=False)

@@ -20,7 +20,8 @@ Why "patch": the one-hot code fed to a linear map is the same as a per-channel `
 its backward pass is far cheaper on a CPU (DESIGN.md §7); and a 2×2 stride-2 convolution is a
 linear map of each 2×2 patch, which as a plain matrix product on channels-last tensors costs a
 fraction of a convolution call at these sizes (oneDNN's small convolutions, forward and backward,
-were most of PPO's update). No cell is skipped: every cell is in exactly one patch.
+were most of PPO's update). No cell is skipped: every cell is in exactly one patch. With `bf16` the
+extractor runs under bf16 autocast (its output cast back to fp32), in rollouts and updates alike.
 """
 
 from __future__ import annotations
@@ -51,9 +52,10 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         self,
         observation_space: gymnasium.spaces.Dict,
         net: str = "patch",
-        channels: tuple[int, int] = (16, 32),
+        channels: tuple[int, int] = (32, 64),
         hidden: int = 128,
         goal_features: int = 64,
+        bf16: bool = False,
     ):
         grid = observation_space["grid"]
         if len(grid.shape) != 3 or grid.shape[0] != 3 or grid.shape[1] != grid.shape[2]:
@@ -67,6 +69,9 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, hidden + (goal_features if has_goal else 0))
         (c1, c2), side = channels, size // 4
         self.net = net
+        # bf16 autocast of the extractor (outputs back to fp32 for SB3's heads), in rollouts and updates
+        # alike, so that PPO's first-epoch probability ratio is 1.
+        self.dtype = torch.bfloat16 if bf16 else torch.float32
         if net == "patch":
             self.cells = nn.Sequential(nn.Linear(4 * ONE_HOT, c1), nn.ReLU())
             self.quads = nn.Sequential(nn.Linear(4 * c1, c2), nn.ReLU())
@@ -89,14 +94,19 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         codes = grid.long()
         b, _, w, _ = codes.shape
         if self.net == "conv":
-            one_hot = torch.zeros(b, ONE_HOT, w, w, device=grid.device)
+            one_hot = torch.zeros(b, ONE_HOT, w, w, device=grid.device, dtype=self.dtype)
             return self.convs(one_hot.scatter_(1, codes + self.offsets, 1.0))
         # The codes (small) go to patch order first, so the one-hot is built where the matmul reads it.
         codes = patches(codes.permute(0, 2, 3, 1)) + self.patch_offsets  # [B, W/2, W/2, 12]
-        one_hot = torch.zeros(b, w // 2, w // 2, 4 * ONE_HOT, device=grid.device).scatter_(3, codes, 1.0)
+        one_hot = torch.zeros(b, w // 2, w // 2, 4 * ONE_HOT, device=grid.device, dtype=self.dtype)
+        one_hot.scatter_(3, codes, 1.0)
         return self.quads(patches(self.cells(one_hot)))
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        with torch.autocast(obs["grid"].device.type, dtype=torch.bfloat16, enabled=self.dtype == torch.bfloat16):
+            return self._features(obs).float()
+
+    def _features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         features = self.fc(self.grid_features(obs["grid"]))
         if self.goal_net is None:
             return features

@@ -43,6 +43,7 @@ from stages.agent.policy import GridGoalExtractor
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, write_json
 from stages.encoders import EncoderFileError, load_encoder
+from stages.encoders.train import cpu_has_bf16
 from stages.params import AgentParams, DatasetParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.plots import Series, line_panels
@@ -101,6 +102,14 @@ def update_threads(params: AgentParams) -> int:
     return params.threads or os.cpu_count() or 1
 
 
+def policy_bf16(precision: str, device: str) -> bool:
+    """Run the features extractor in bf16? `auto`: where the hardware has bf16 units (CPU or CUDA)."""
+    if precision != "auto":
+        return precision == "bf16"
+    cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
+    return torch.cuda.is_bf16_supported() if cuda else cpu_has_bf16()
+
+
 def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     """SB3 PPO with the paper's settings (params.agent) and our features extractor."""
     p, lr = params.policy, params.learning_rate
@@ -124,6 +133,7 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
                 "net": p.net,
                 "hidden": p.hidden,
                 "goal_features": p.goal_features,
+                "bf16": policy_bf16(p.precision, params.device),
             },  # fmt: skip
             "normalize_images": False,  # the grid holds category codes, not pixels
             "net_arch": list(p.net_arch),
