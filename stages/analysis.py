@@ -176,12 +176,6 @@ def analyse_split(
     return figures, emb, a_in, b_in
 
 
-def split_mazes(pairs_dir: Path, split: str) -> np.ndarray:
-    """The mazes a split's pairs come from."""
-    p = read_pairs(Path(pairs_dir) / split)
-    return np.unique(np.concatenate([p.maze_a, p.maze_b]))
-
-
 def run_analysis(
     dataset: DatasetParams,
     params: AnalysisParams,
@@ -208,9 +202,9 @@ def run_analysis(
     metrics = {"dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes}}
     plots = None
     for split in tqdm(("test", "train"), desc="analysis", disable=not progress):
-        pool = split_mazes(pairs_dir, split)
-        mazes = np.sort(rng.choice(pool, min(params.mazes, len(pool)), replace=False))
         p = read_pairs(Path(pairs_dir) / split, len(frames))
+        pool = np.unique(np.concatenate([p.maze_a, p.maze_b]))  # the split's mazes
+        mazes = np.sort(rng.choice(pool, min(params.mazes, len(pool)), replace=False))
         keep = np.ones(len(p), bool) if split == "test" else np.isin(p.maze_a, mazes) & np.isin(p.maze_b, mazes)
         rows = np.flatnonzero(keep)
         if len(rows) > params.pairs:
