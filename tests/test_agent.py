@@ -2,17 +2,18 @@
 
 import copy
 import json
+import zipfile
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
+from stable_baselines3 import PPO
+from tiny import write_demos, write_encoder
 
 from stages.agent.train import REWARDS, TrainingLog, make_env, make_ppo, run_agent
-from stages.demos import run_demos
-from stages.encoders import EncoderFileError, save_encoder
-from stages.encoders.networks import NetConfig, build_network
-from stages.params import AgentParams, DemosParams, ParamsError, PolicyParams, TaskParams, parse_params
+from stages.encoders import EncoderFileError
+from stages.params import AgentParams, DatasetParams, ParamsError, PolicyParams, TaskParams, parse_params
 from stages.records import read_mazes
 from stages.task import MazeSequence
 
@@ -24,24 +25,18 @@ TASK = TaskParams(time_limit=20)
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory, request):
+def world(tmp_path_factory):
     """Tiny demos of both grid sizes and untrained tiny encoders for each (tdc and vae)."""
-    from stages.params import DatasetParams
-
     root = tmp_path_factory.mktemp("agent")
     out = {}
     for size, ds in {
         8: DatasetParams(grid_size=8, mazes=6, min_rooms=1, max_rooms=2, seed=7),
         16: DatasetParams(grid_size=16, mazes=3, min_rooms=3, max_rooms=6, seed=9),
     }.items():
-        demos = root / f"demos{size}"
-        run_demos(ds, DemosParams(image_mazes=0), demos, root / f"demos{size}.json")
-        encoders = {}
-        for kind, dim in (("tdc", 8), ("vae", 4)):
-            cfg = NetConfig(kind=kind, grid_size=size, channels=4, embedding_dim=dim)
-            torch.manual_seed(0)
-            encoders[kind] = root / f"{kind}{size}.pt"
-            save_encoder(encoders[kind], build_network(cfg), cfg, {})
+        demos = write_demos(root, f"demos{size}", ds)
+        encoders = {
+            kind: write_encoder(root / f"{kind}{size}.pt", kind, size, dim) for kind, dim in (("tdc", 8), ("vae", 4))
+        }
         out[size] = (ds, demos, encoders)
     return out
 
@@ -188,6 +183,10 @@ def test_same_params_give_the_same_curves_and_model(world, tmp_path):
         runs.append((curves(out), (out / "model.zip").read_bytes()))
     assert runs[0][0] == runs[1][0]  # every column but steps_per_second
     assert runs[0][1] == runs[1][1]
+    # Bytes that would differ in another process (the reprs' memory addresses) are cut; the model loads.
+    with zipfile.ZipFile(tmp_path / "0/tdc/model.zip") as z:
+        assert b" at 0x" not in z.read("data") and b"DictRolloutBuffer" in z.read("data")
+    assert PPO.load(tmp_path / "0/tdc/model.zip").num_timesteps == 128
 
 
 def test_bad_agent_params_fail_at_load_naming_the_key():

@@ -4,14 +4,12 @@ import json
 
 import numpy as np
 import pytest
-import torch
+from tiny import write_demos, write_encoder
 
 from stages.analysis import correlations, distance_matrices, run_analysis, triangle_fraction
-from stages.demos import run_demos
-from stages.encoders import EncoderFileError, save_encoder
-from stages.encoders.networks import NetConfig, build_network
+from stages.encoders import EncoderFileError
 from stages.pairs import run_pairs
-from stages.params import AnalysisParams, DatasetParams, DemosParams, PairsParams, SplitSizes
+from stages.params import AnalysisParams, DatasetParams, PairsParams, SplitSizes
 
 TINY = AnalysisParams(mazes=3, triplets_per_maze=500, pairs=400, pca_mazes=2)
 
@@ -60,15 +58,13 @@ def world(tmp_path_factory):
     """Tiny demos and pairs (the real stages) and untrained tiny encoders of both kinds, both grid sizes."""
     root = tmp_path_factory.mktemp("analysis")
     ds = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=5)
-    run_demos(ds, DemosParams(image_mazes=0), root / "demos", root / "demos.json")
+    write_demos(root, "demos", ds)
     pairs = PairsParams(sizes=SplitSizes(train=1200, val=300, test=300), shard_rows=1000, seed=1)
     run_pairs(ds, pairs, root / "demos/frames.parquet", root / "pairs", root / "pairs.json")
-    files = {}
-    for kind, size, dim in (("tdc", 8, 8), ("vae", 8, 4), ("tdc", 16, 8)):
-        cfg = NetConfig(kind=kind, grid_size=size, channels=4, embedding_dim=dim)
-        torch.manual_seed(0)
-        files[kind, size] = root / f"{kind}{size}.pt"
-        save_encoder(files[kind, size], build_network(cfg), cfg, {})
+    files = {
+        (k, s): write_encoder(root / f"{k}{s}.pt", k, s, d)
+        for k, s, d in (("tdc", 8, 8), ("vae", 8, 4), ("tdc", 16, 8))
+    }
     return ds, root, files
 
 

@@ -27,7 +27,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
-from stages.agent.train import PhaseTimer, make_ppo, update_threads
+from stages.agent.train import PhaseTimer, make_ppo, ppo_settings, update_threads
 from stages.encoders.networks import VOCAB
 from stages.params import AgentParams, load_params
 from stages.paths import DatasetPaths
@@ -56,12 +56,8 @@ class PaperCodeNet(BaseFeaturesExtractor):
 def reference_ppo(params: AgentParams, grid_size: int = 16) -> PPO:
     name = f"MiniGrid-RoomsMaze-{grid_size}x{grid_size}-v0"
     env = DummyVecEnv([lambda: gymnasium.make(name) for _ in range(params.n_envs)])
-    return PPO(
-        "CnnPolicy", env, learning_rate=params.learning_rate, n_steps=params.n_steps, batch_size=params.batch_size,
-        n_epochs=params.n_epochs, gamma=params.gamma, gae_lambda=params.gae_lambda, clip_range=params.clip_range,
-        ent_coef=params.ent_coef, vf_coef=params.vf_coef, max_grad_norm=params.max_grad_norm, seed=params.seed,
-        device=params.device, policy_kwargs={"features_extractor_class": PaperCodeNet, "normalize_images": False},
-    )  # fmt: skip
+    policy = {"features_extractor_class": PaperCodeNet, "normalize_images": False}
+    return PPO("CnnPolicy", env, policy_kwargs=policy, **ppo_settings(params))
 
 
 def timed_learn(model: PPO, steps: int, threads: int) -> tuple[float, float, float]:

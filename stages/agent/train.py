@@ -26,6 +26,7 @@ import io
 import json
 import math
 import os
+import re
 import time
 import zipfile
 from collections import deque
@@ -43,7 +44,8 @@ from stages.agent.policy import GridGoalExtractor
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, write_json
 from stages.encoders import EncoderFileError, load_encoder
-from stages.encoders.train import cpu_has_bf16
+from stages.encoders.data import fingerprint
+from stages.encoders.train import cpu_has_bf16, resolve_device
 from stages.params import AgentParams, DatasetParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.plots import Series, line_panels
@@ -106,17 +108,13 @@ def policy_bf16(precision: str, device: str) -> bool:
     """Run the features extractor in bf16? `auto`: where the hardware has bf16 units (CPU or CUDA)."""
     if precision != "auto":
         return precision == "bf16"
-    cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
-    return torch.cuda.is_bf16_supported() if cuda else cpu_has_bf16()
+    return torch.cuda.is_bf16_supported() if resolve_device(device).type == "cuda" else cpu_has_bf16()
 
 
-def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
-    """SB3 PPO with the paper's settings (params.agent) and our features extractor."""
-    p, lr = params.policy, params.learning_rate
-    model = PPO(
-        "MultiInputPolicy",
-        env,
-        learning_rate=LinearSchedule(lr, 0.0, 1.0),  # decayed linearly to 0 over the run (the paper)
+def ppo_settings(params: AgentParams) -> dict:
+    """SB3 PPO's keyword arguments for the paper's settings (params.agent), policy aside."""
+    return dict(
+        learning_rate=LinearSchedule(params.learning_rate, 0.0, 1.0),  # decayed linearly to 0 (the paper)
         n_steps=params.n_steps,
         batch_size=params.batch_size,
         n_epochs=params.n_epochs,
@@ -126,6 +124,18 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
         ent_coef=params.ent_coef,
         vf_coef=params.vf_coef,
         max_grad_norm=params.max_grad_norm,
+        seed=params.seed,
+        device=params.device,
+        verbose=0,
+    )
+
+
+def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
+    """SB3 PPO with the paper's settings and our features extractor."""
+    p = params.policy
+    model = PPO(
+        "MultiInputPolicy",
+        env,
         policy_kwargs={
             "features_extractor_class": GridGoalExtractor,
             "features_extractor_kwargs": {
@@ -138,9 +148,7 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
             "normalize_images": False,  # the grid holds category codes, not pixels
             "net_arch": list(p.net_arch),
         },
-        seed=params.seed,
-        device=params.device,
-        verbose=0,
+        **ppo_settings(params),
     )
     model.observation_space.seed(params.seed)  # its generator state is saved with the model
     return model
@@ -259,23 +267,30 @@ def write_curves(path: Path, rows: list[dict]) -> None:
         tmp.write_text("\n".join(lines) + "\n")
 
 
-def run_fingerprint(**parts) -> str:
-    """What a checkpoint must match to be resumed: every input that changes the run."""
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
 def _file_digest(path: Path | None) -> str | None:
     return hashlib.md5(Path(path).read_bytes()).hexdigest() if path is not None else None
 
 
 def save_model(model: PPO, path: Path) -> None:
-    """model.zip, atomically, the same bytes for the same model: without the wall-clock start time SB3
-    would store, its zip entries dated 1980-01-01."""
+    """model.zip, atomically, the same bytes for the same model in any process: without the wall-clock
+    start time SB3 would store (`exclude`), then `reproducible_zip`."""
     raw = io.BytesIO()
     model.save(raw, exclude=["start_time"])
-    with zipfile.ZipFile(raw) as src, atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w") as dst:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(reproducible_zip(raw.getvalue()))
+
+
+def reproducible_zip(saved: bytes) -> bytes:
+    """An SB3 save with its zip entries dated 1980-01-01 and the memory addresses ("at 0x7f...") cut
+    from the readable reprs in its `data` entry (SB3 loads the ":serialized:" values, never those)."""
+    out = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(saved)) as src, zipfile.ZipFile(out, "w") as dst:
         for entry in src.infolist():
-            dst.writestr(zipfile.ZipInfo(entry.filename, date_time=(1980, 1, 1, 0, 0, 0)), src.read(entry))
+            body = src.read(entry)
+            if entry.filename == "data":
+                body = re.sub(rb" at 0x[0-9a-f]+", b"", body)
+            dst.writestr(zipfile.ZipInfo(entry.filename, date_time=(1980, 1, 1, 0, 0, 0)), body)
+    return out.getvalue()
 
 
 def run_agent(
@@ -298,11 +313,14 @@ def run_agent(
     torch.set_num_threads(threads)  # the checkpoints' embedding too
     env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path)
     mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
-    key = run_fingerprint(
-        dataset=asdict(dataset), reward=reward, checkpoint_every=checkpoint_every, task=asdict(task),
-        agent={k: v for k, v in asdict(params).items() if k not in ("datasets", "save_every")},
-        encoder=_file_digest(encoder_path if reward != "sparse" else None),
-        demos=_file_digest(Path(demos_dir) / "frames.parquet"),
+    # What a checkpoint must match to be resumed: every input that changes the run.
+    key = fingerprint(
+        {
+            "dataset": asdict(dataset), "reward": reward, "checkpoint_every": checkpoint_every, "task": asdict(task),
+            "agent": {k: v for k, v in asdict(params).items() if k not in ("datasets", "save_every")},
+            "encoder": _file_digest(encoder_path if reward != "sparse" else None),
+            "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
+        }
     )  # fmt: skip
     ckpt_zip, ckpt_json = model_path.with_name(".checkpoint.zip"), model_path.with_name(".checkpoint.json")
     rows: list[dict] = []
