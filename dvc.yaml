@@ -52,7 +52,6 @@ stages:
         - stages/encoders/data.py
         - stages/encoders/files.py
         - stages/encoders/report.py
-        - stages/pairs.py
         - stages/records.py
         - data/demos/${key}/frames.parquet
         - data/pairs/${key}
@@ -80,7 +79,6 @@ stages:
         - stages/encoders/data.py
         - stages/encoders/files.py
         - stages/encoders/report.py
-        - stages/pairs.py
         - stages/records.py
         - stages/world/render.py
         - data/demos/${key}/frames.parquet
@@ -148,6 +146,38 @@ stages:
       - reports/agents/${item.dataset}/${item.reward}:
           cache: false
 
+  evaluate:
+    # The agent's reward encoder is all it uses; a matrix lists both (as the agent stage does).
+    matrix:
+      dataset: ${agent.datasets}
+      reward: [sparse, vae, tdc]
+    cmd: python -m stages.evaluate ${item.dataset} ${item.reward}
+    deps:
+      - stages/evaluate.py
+      - stages/agent/train.py
+      - stages/agent/policy.py
+      - stages/task
+      - stages/world
+      - stages/encoders/files.py
+      - stages/encoders/networks.py
+      - stages/records.py
+      - data/demos/${item.dataset}/frames.parquet
+      - data/demos/${item.dataset}/mazes.parquet
+      - data/encoders/${item.dataset}/vae.pt
+      - data/encoders/${item.dataset}/tdc.pt
+      - data/agents/${item.dataset}/${item.reward}/model.zip
+    params:
+      - datasets.${item.dataset}
+      - checkpoint_every
+      - task
+      - pairs.split
+      - pairs.fractions
+      - evaluate
+    outs:
+      - data/eval/${item.dataset}/${item.reward}/rollouts.mcap
+      - reports/eval/${item.dataset}/${item.reward}:
+          cache: false
+
 metrics:
   - reports/demos
   - reports/pairs
@@ -169,6 +199,12 @@ metrics:
   - reports/agents/maze16_10k/sparse/metrics.json
   - reports/agents/maze16_10k/vae/metrics.json
   - reports/agents/maze16_10k/tdc/metrics.json
+  - reports/eval/maze8_10k/sparse/metrics.json
+  - reports/eval/maze8_10k/vae/metrics.json
+  - reports/eval/maze8_10k/tdc/metrics.json
+  - reports/eval/maze16_10k/sparse/metrics.json
+  - reports/eval/maze16_10k/vae/metrics.json
+  - reports/eval/maze16_10k/tdc/metrics.json
 
 # Encoder and agent curves and pictures, listed per dataset (top-level entries take no foreach).
 plots:

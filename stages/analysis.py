@@ -38,11 +38,10 @@ from tqdm import tqdm
 from stages.atomic import atomic_path, write_json
 from stages.encoders import Encoder, EncoderFileError, load_encoder
 from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
-from stages.pairs import read_pairs
 from stages.params import AnalysisParams, DatasetParams, load_params, stage_parser
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
-from stages.records import Frames, read_frames, read_mazes
+from stages.records import Frames, read_frames, read_mazes, read_pairs
 
 REPRESENTATIONS = ("tdc", "vae", "raw")
 #: The paper's Table 2 by grid size (its k is the cosine one; its ρ are Pearson, against the time difference).

@@ -20,67 +20,15 @@ best rule on two visible facts across mazes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from stages.atomic import atomic_dir, write_json
 from stages.expert.oracle import PairOracle
 from stages.params import DatasetParams, PairsParams, ParamsError, load_params, stage_parser
 from stages.paths import DatasetPaths
-from stages.records import PAIR_COLUMNS, PARQUET_OPTS, Frames, arrow_schema, read_frames
-
-SPLITS = ("train", "val", "test")
-
-
-@dataclass
-class PairSplit:
-    """The pairs of one split as numpy arrays (columns: records.PAIR_COLUMNS)."""
-
-    a: np.ndarray
-    b: np.ndarray
-    dt: np.ndarray
-    bucket: np.ndarray
-    same_maze: np.ndarray
-    maze_a: np.ndarray
-    maze_b: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.a)
-
-
-@dataclass(frozen=True)
-class VideoRange:
-    """The part of the video a split samples from: frames [lo, hi) = mazes [maze_lo, maze_hi)."""
-
-    lo: int
-    hi: int
-    maze_lo: int
-    maze_hi: int
-
-
-def split_ranges(first_frame: np.ndarray, num_frames: int, pairs: PairsParams) -> dict[str, VideoRange]:
-    """Which frames each split draws from; raises ParamsError if a split gets no maze."""
-    k = len(first_frame)
-    bounds = np.append(first_frame, num_frames)
-    if pairs.split == "video":
-        return {s: VideoRange(0, num_frames, 0, k) for s in SPLITS}
-    n_train = round(k * pairs.fractions.train)
-    n_val = round(k * pairs.fractions.val)
-    counts = {"train": n_train, "val": n_val, "test": k - n_train - n_val}
-    ranges, start = {}, 0
-    for s in SPLITS:
-        if counts[s] < 1:
-            raise ParamsError(
-                f"pairs.fractions.{s} = {getattr(pairs.fractions, s)}: leaves no maze of {k} for the {s} split"
-            )
-        end = start + counts[s]
-        ranges[s] = VideoRange(int(bounds[start]), int(bounds[end]), start, end)
-        start = end
-    return ranges
+from stages.records import SPLITS, Frames, PairSplit, VideoRange, read_frames, split_ranges, write_split
 
 
 def sample_pairs(
@@ -122,38 +70,6 @@ def sample_pairs(
         maze_a=maze_id[a].astype(np.int32),
         maze_b=maze_id[b].astype(np.int32),
     )
-
-
-def write_split(directory: Path, split: PairSplit, shard_rows: int) -> None:
-    directory.mkdir(parents=True)
-    schema = arrow_schema(PAIR_COLUMNS)
-    for part, start in enumerate(range(0, len(split), shard_rows)):
-        rows = slice(start, start + shard_rows)
-        table = pa.Table.from_arrays(
-            [pa.array(getattr(split, c.name)[rows], c.arrow) for c in PAIR_COLUMNS], schema=schema
-        )
-        pq.write_table(table, directory / f"part-{part:04d}.parquet", **PARQUET_OPTS)
-
-
-def read_pairs(split_dir: str | Path, num_frames: int | None = None) -> PairSplit:
-    """All shards of one split, in order. With `num_frames`, check every index exists."""
-    split_dir = Path(split_dir)
-    shards = sorted(split_dir.glob("part-*.parquet"))
-    if not shards:
-        raise FileNotFoundError(f"{split_dir}: no pair shards (part-*.parquet); run the pairs stage first")
-    expected = [c.name for c in PAIR_COLUMNS]
-    tables = []
-    for shard in shards:
-        table = pq.read_table(shard)
-        if table.column_names != expected:
-            raise ValueError(f"{shard}: not a pair shard; columns {table.column_names}, expected {expected}")
-        if num_frames is not None and len(table):
-            top = max(pa.compute.max(table["a"]).as_py(), pa.compute.max(table["b"]).as_py())
-            if top >= num_frames or pa.compute.min(table["a"]).as_py() < 0:
-                raise ValueError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
-        tables.append(table)
-    table = pa.concat_tables(tables)
-    return PairSplit(**{c: table[c].to_numpy() for c in expected})
 
 
 def describe(split: PairSplit, video: VideoRange, pairs: PairsParams, oracle_hit: np.ndarray) -> dict:

@@ -218,6 +218,20 @@ class AgentParams:
 
 
 @dataclass(frozen=True)
+class EvaluateParams:
+    """Stage `evaluate`: each trained agent rolled out on its training sequence and on held-out mazes."""
+
+    seeds: int = spec(3, lo=0, hi=1000, help="runs with sampled actions per condition, besides the deterministic one")
+    train_mazes: int = spec(
+        200, lo=1, hi=1_000_000, help="mazes of the training sequence played (an agent solving them all stops there)"
+    )
+    heldout_mazes: int = spec(50, lo=1, hi=1_000_000, help="test-split mazes played (fewer if the split has fewer)")
+    gif_mazes: int = spec(3, lo=0, hi=100, help="agent.gif: this many training mazes, then as many held-out ones")
+    image_tile_px: int = spec(8, lo=1, hi=64, help="pixels per cell of rollouts.mcap's images and agent.gif")
+    seed: int = spec(0, lo=0, hi=2**31 - 1, help="seeds the sampled actions")
+
+
+@dataclass(frozen=True)
 class EncoderParams:
     """Training of an encoder (stages tdc and vae); the defaults are the paper's §4.2."""
 
@@ -279,6 +293,7 @@ class Params:
     vae: VaeParams = spec(VaeParams(), help="stage vae")
     analysis: AnalysisParams = spec(AnalysisParams(), help="stage analysis")
     agent: AgentParams = spec(AgentParams(), help="stage agent")
+    evaluate: EvaluateParams = spec(EvaluateParams(), help="stage evaluate")
 
     def check(self, where: str) -> None:
         if not self.datasets:

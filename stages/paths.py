@@ -53,3 +53,9 @@ class DatasetPaths:
 
     def agent_reports(self, reward: str) -> Path:
         return self.root / "reports/agents" / self.name / reward
+
+    def rollouts(self, reward: str) -> Path:
+        return self.root / "data/eval" / self.name / reward / "rollouts.mcap"
+
+    def eval_reports(self, reward: str) -> Path:
+        return self.root / "reports/eval" / self.name / reward

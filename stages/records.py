@@ -1,9 +1,10 @@
-"""The demonstration records and their files: `mazes.parquet`, `frames.parquet`, `demos.mcap`.
+"""The pipeline's records and their files: demos (`mazes.parquet`, `frames.parquet`,
+`demos.mcap`), frame pairs (`part-NNNN.parquet` shards) and agent rollouts (`rollouts.mcap`).
 
 Each record type is defined once, as a tuple of `Column`s; the Arrow schema of
 its Parquet file and the JSON schema of its MCAP channel are derived from it, and
-so are the writers and readers below. Other stages read demos only through
-`read_frames` / `read_mazes`.
+so are the writers and readers below. Stages read each other's files only
+through this module.
 
 frames.parquet: one row per frame, in video order
     index    int64   position in the flattened video (0 … F−1)
@@ -16,6 +17,11 @@ demos.mcap: the same video for Foxglove, one clock (`FRAME_NS` per frame)
     /demo/frame  JSON (schema `rooms_maze.Frame`): every column above, obs base64
     /demo/image  JSON (schema `foxglove.CompressedImage`): PNG renders of the
                  frames of the first `demos.image_mazes` mazes
+
+rollouts.mcap: an agent's evaluation episodes, one after another on the same clock
+    /agent/frame  JSON (schema `rooms_maze.AgentFrame`): the frame columns (index =
+                  position in the file, maze_id = the dataset's maze) and ROLLOUT_COLUMNS
+    /agent/image  as /demo/image, the checkpoint the agent heads to outlined
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from stages.atomic import atomic_path
+from stages.params import PairsParams, ParamsError
 
 #: Video clock: 10 frames per second, as minigrid's render_fps.
 FRAME_NS = 100_000_000
@@ -49,6 +56,8 @@ class Column:
         """JSON-schema type of the column in MCAP messages (binary → base64 text)."""
         if pa.types.is_integer(self.arrow):
             t = {"type": "integer"}
+        elif pa.types.is_floating(self.arrow):
+            t = {"type": "number"}
         elif pa.types.is_boolean(self.arrow):
             t = {"type": "boolean"}
         elif pa.types.is_binary(self.arrow):
@@ -95,6 +104,36 @@ PAIR_COLUMNS: tuple[Column, ...] = (
     Column("maze_a", pa.int32(), "maze of frame a"),
     Column("maze_b", pa.int32(), "maze of frame b"),
 )
+
+#: What an agent's rollout frame holds besides FRAME_COLUMNS (−1 stands for null in the arrays).
+ROLLOUT_COLUMNS: tuple[Column, ...] = (
+    Column("condition", pa.string(), "train (the training sequence), heldout (one test maze), heldout_sequence"),
+    Column("seed", pa.int32(), "seed of the sampled actions; null = deterministic (the most likely action)", True),
+    Column("episode", pa.int32(), "the episode's number in the file"),
+    Column("checkpoint", pa.int32(), "checkpoint the agent heads to (index in its sequence); null: none", True),
+    Column("reward", pa.float32(), "reward the action got; 0 on an episode's last frame"),
+)
+
+
+@dataclass(frozen=True)
+class Recording:
+    """The topics and frame schema of one kind of MCAP video."""
+
+    prefix: str  # topics <prefix>/frame and <prefix>/image
+    schema: str
+    columns: tuple[Column, ...]
+
+    @property
+    def frame_topic(self) -> str:
+        return f"{self.prefix}/frame"
+
+    @property
+    def image_topic(self) -> str:
+        return f"{self.prefix}/image"
+
+
+DEMO = Recording("/demo", "rooms_maze.Frame", FRAME_COLUMNS)
+ROLLOUT = Recording("/agent", "rooms_maze.AgentFrame", FRAME_COLUMNS + ROLLOUT_COLUMNS)
 
 
 def arrow_schema(columns: Iterable[Column], **metadata: str) -> pa.Schema:
@@ -185,7 +224,7 @@ def read_frames(path: Path) -> Frames:
     obs_col = table.column("obs")
     if len(obs_col) and pc.any(pc.not_equal(pc.binary_length(obs_col), w * w * 3)).as_py():
         raise ValueError(f"{path}: obs entries must be {w * w * 3} bytes ({w}x{w}x3)")
-    obs = np.frombuffer(bytearray(b"".join(obs_col.to_pylist())), dtype=np.uint8).reshape(-1, w, w, 3)
+    obs = _binary_rows(obs_col, w * w * 3).reshape(-1, w, w, 3)
     return Frames(
         index=table.column("index").to_numpy(),
         maze_id=table.column("maze_id").to_numpy(),
@@ -193,6 +232,37 @@ def read_frames(path: Path) -> Frames:
         obs=obs,
         action=table.column("action").fill_null(-1).to_numpy().astype(np.int8),
     )
+
+
+def _binary_rows(column: pa.ChunkedArray, width: int) -> np.ndarray:
+    """A binary column whose entries all hold `width` bytes, as uint8[N, width] (a copy of its buffer)."""
+    arr = column.combine_chunks() if column.num_chunks != 1 else column.chunk(0)
+    if len(arr) == 0:
+        return np.zeros((0, width), np.uint8)
+    offsets = np.frombuffer(arr.buffers()[1], np.int32, len(arr) + 1, arr.offset * 4)
+    data = np.frombuffer(arr.buffers()[2], np.uint8)[offsets[0] : offsets[-1]]
+    return data.reshape(len(arr), width).copy()
+
+
+def select_mazes(frames: Frames, mazes, ids: np.ndarray):
+    """The video of mazes `ids` alone, in that order: (Frames, mazes rows), renumbered from 0 as a
+    video of its own; each maze's original id stays in column `source_maze` of the rows."""
+    ids = np.asarray(ids, dtype=np.int64)
+    first = mazes.first_frame.to_numpy()[ids]
+    lengths = np.append(mazes.first_frame.to_numpy(), len(frames))[ids + 1] - first
+    take = np.concatenate([np.arange(f, f + n) for f, n in zip(first, lengths)]) if len(ids) else np.zeros(0, int)
+    rows = mazes.iloc[ids].reset_index(drop=True).copy()
+    rows["source_maze"] = rows.maze_id
+    rows["maze_id"] = np.arange(len(ids), dtype=np.int32)
+    rows["first_frame"] = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    sub = Frames(
+        index=np.arange(len(take), dtype=np.int64),
+        maze_id=np.repeat(np.arange(len(ids), dtype=np.int32), lengths),
+        t=frames.t[take],
+        obs=frames.obs[take],
+        action=frames.action[take],
+    )
+    return sub, rows
 
 
 def write_mazes(path: Path, rows: dict[str, list]) -> None:
@@ -213,9 +283,102 @@ def read_mazes(path: Path):
     return pq.read_table(path).to_pandas()
 
 
+# ---------------------------------------------------------------- pairs
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass
+class PairSplit:
+    """The pairs of one split as numpy arrays (columns: records.PAIR_COLUMNS)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    dt: np.ndarray
+    bucket: np.ndarray
+    same_maze: np.ndarray
+    maze_a: np.ndarray
+    maze_b: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+
+@dataclass(frozen=True)
+class VideoRange:
+    """The part of the video a split samples from: frames [lo, hi) = mazes [maze_lo, maze_hi)."""
+
+    lo: int
+    hi: int
+    maze_lo: int
+    maze_hi: int
+
+
+def split_ranges(first_frame: np.ndarray, num_frames: int, pairs: PairsParams) -> dict[str, VideoRange]:
+    """Which frames each split draws from; raises ParamsError if a split gets no maze."""
+    k = len(first_frame)
+    bounds = np.append(first_frame, num_frames)
+    if pairs.split == "video":
+        return {s: VideoRange(0, num_frames, 0, k) for s in SPLITS}
+    n_train = round(k * pairs.fractions.train)
+    n_val = round(k * pairs.fractions.val)
+    counts = {"train": n_train, "val": n_val, "test": k - n_train - n_val}
+    ranges, start = {}, 0
+    for s in SPLITS:
+        if counts[s] < 1:
+            raise ParamsError(
+                f"pairs.fractions.{s} = {getattr(pairs.fractions, s)}: leaves no maze of {k} for the {s} split"
+            )
+        end = start + counts[s]
+        ranges[s] = VideoRange(int(bounds[start]), int(bounds[end]), start, end)
+        start = end
+    return ranges
+
+
+def write_split(directory: Path, split: PairSplit, shard_rows: int) -> None:
+    directory.mkdir(parents=True)
+    schema = arrow_schema(PAIR_COLUMNS)
+    for part, start in enumerate(range(0, len(split), shard_rows)):
+        rows = slice(start, start + shard_rows)
+        table = pa.Table.from_arrays(
+            [pa.array(getattr(split, c.name)[rows], c.arrow) for c in PAIR_COLUMNS], schema=schema
+        )
+        pq.write_table(table, directory / f"part-{part:04d}.parquet", **PARQUET_OPTS)
+
+
+def read_pairs(split_dir: str | Path, num_frames: int | None = None) -> PairSplit:
+    """All shards of one split, in order. With `num_frames`, check every index exists."""
+    split_dir = Path(split_dir)
+    shards = sorted(split_dir.glob("part-*.parquet"))
+    if not shards:
+        raise FileNotFoundError(f"{split_dir}: no pair shards (part-*.parquet); run the pairs stage first")
+    expected = [c.name for c in PAIR_COLUMNS]
+    tables = []
+    for shard in shards:
+        table = pq.read_table(shard)
+        if table.column_names != expected:
+            raise ValueError(f"{shard}: not a pair shard; columns {table.column_names}, expected {expected}")
+        if num_frames is not None and len(table):
+            top = max(pa.compute.max(table["a"]).as_py(), pa.compute.max(table["b"]).as_py())
+            if top >= num_frames or pa.compute.min(table["a"]).as_py() < 0:
+                raise ValueError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
+        tables.append(table)
+    table = pa.concat_tables(tables)
+    return PairSplit(**{c: table[c].to_numpy() for c in expected})
+
+
 # ---------------------------------------------------------------- MCAP
 
-FRAME_TOPIC, IMAGE_TOPIC = "/demo/frame", "/demo/image"
+FRAME_TOPIC, IMAGE_TOPIC = DEMO.frame_topic, DEMO.image_topic
+
+
+def _json_value(column: Column, v):
+    """An array entry as its MCAP JSON value (−1 → null in nullable columns)."""
+    if pa.types.is_floating(column.arrow):
+        return float(v)
+    if pa.types.is_integer(column.arrow):
+        return None if column.nullable and v < 0 else int(v)
+    return v if isinstance(v, str) else str(v)
 
 
 def frame_message(frames: Frames, i: int) -> dict:
@@ -228,23 +391,40 @@ def frame_message(frames: Frames, i: int) -> dict:
     }
 
 
-def write_mcap(path: Path, frames: Frames, images: dict[int, bytes], progress=None) -> None:
-    """Write the video; `images` maps frame index → PNG bytes (any subset of frames)."""
+def write_mcap(
+    path: Path,
+    frames: Frames,
+    images: dict[int, bytes],
+    progress=None,
+    recording: Recording = DEMO,
+    extra: dict[str, np.ndarray] | None = None,
+) -> None:
+    """Write a video; `images` maps frame index → PNG bytes (any subset of frames); `extra` holds one
+    array per column of `recording` beyond FRAME_COLUMNS."""
     from mcap.writer import CompressionType, Writer
 
+    more = recording.columns[len(FRAME_COLUMNS) :]
+    extra = extra or {}
+    if sorted(extra) != sorted(c.name for c in more):
+        raise ValueError(f"{recording.schema}: extra columns {sorted(extra)}, expected {[c.name for c in more]}")
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         writer = Writer(f, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
         writer.start(profile="", library="stages.records")
         dumps = lambda obj: json.dumps(obj, separators=(",", ":")).encode()  # noqa: E731
         frame_schema = writer.register_schema(
-            "rooms_maze.Frame", "jsonschema", dumps(json_schema("rooms_maze.Frame", FRAME_COLUMNS))
+            recording.schema, "jsonschema", dumps(json_schema(recording.schema, recording.columns))
         )
         image_schema = writer.register_schema("foxglove.CompressedImage", "jsonschema", dumps(COMPRESSED_IMAGE_SCHEMA))
-        frame_ch = writer.register_channel(FRAME_TOPIC, "json", frame_schema, {"grid_size": str(frames.grid_size)})
-        image_ch = writer.register_channel(IMAGE_TOPIC, "json", image_schema)
+        frame_ch = writer.register_channel(
+            recording.frame_topic, "json", frame_schema, {"grid_size": str(frames.grid_size)}
+        )
+        image_ch = writer.register_channel(recording.image_topic, "json", image_schema)
         for i in range(len(frames)):
             ns = int(frames.index[i]) * FRAME_NS
-            writer.add_message(frame_ch, ns, dumps(frame_message(frames, i)), ns, sequence=i)
+            msg = frame_message(frames, i)
+            for c in more:
+                msg[c.name] = _json_value(c, extra[c.name][i])
+            writer.add_message(frame_ch, ns, dumps(msg), ns, sequence=i)
             if i in images:
                 msg = {
                     "timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
@@ -258,12 +438,12 @@ def write_mcap(path: Path, frames: Frames, images: dict[int, bytes], progress=No
         writer.finish()
 
 
-def iter_mcap_frames(path: Path) -> Iterator[dict]:
-    """The /demo/frame messages of a demos.mcap, decoded (obs as uint8[W, W, 3])."""
+def iter_mcap_frames(path: Path, recording: Recording = DEMO) -> Iterator[dict]:
+    """The frame messages of an MCAP video, decoded (obs as uint8[W, W, 3]), every column kept."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=[FRAME_TOPIC]):
+        for _, channel, message in make_reader(f).iter_messages(topics=[recording.frame_topic]):
             w = int(channel.metadata["grid_size"])
             rec = json.loads(message.data)
             rec["obs"] = np.frombuffer(base64.b64decode(rec["obs"]), np.uint8).reshape(w, w, 3)
@@ -271,8 +451,8 @@ def iter_mcap_frames(path: Path) -> Iterator[dict]:
             yield rec
 
 
-def read_mcap_frames(path: Path) -> Frames:
-    recs = list(iter_mcap_frames(path))
+def read_mcap_frames(path: Path, recording: Recording = DEMO) -> Frames:
+    recs = list(iter_mcap_frames(path, recording))
     col = lambda k, dt: np.array([r[k] if r[k] is not None else -1 for r in recs], dtype=dt)  # noqa: E731
     return Frames(
         index=col("index", np.int64),
@@ -283,10 +463,10 @@ def read_mcap_frames(path: Path) -> Frames:
     )
 
 
-def iter_mcap_images(path: Path) -> Iterator[tuple[int, bytes]]:
-    """(log_time, PNG bytes) of the /demo/image messages."""
+def iter_mcap_images(path: Path, recording: Recording = DEMO) -> Iterator[tuple[int, bytes]]:
+    """(log_time, PNG bytes) of the image messages."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
-        for _, _, message in make_reader(f).iter_messages(topics=[IMAGE_TOPIC]):
+        for _, _, message in make_reader(f).iter_messages(topics=[recording.image_topic]):
             yield message.log_time, base64.b64decode(json.loads(message.data)["data"])

@@ -30,9 +30,9 @@ from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
 from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, write_curves
 from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
-from stages.pairs import PairSplit
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 from stages.paths import DatasetPaths
+from stages.records import PairSplit
 
 
 class PairTask:

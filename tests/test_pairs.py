@@ -9,9 +9,9 @@ from minigrid_search import shortest_path
 
 from stages.demos import run_demos
 from stages.expert.oracle import PairOracle, within_maze_distance
-from stages.pairs import SPLITS, read_pairs, run_pairs
+from stages.pairs import run_pairs
 from stages.params import DemosParams, PairsParams, ParamsError, SplitFractions, SplitSizes
-from stages.records import read_frames, read_mazes
+from stages.records import SPLITS, read_frames, read_mazes, read_pairs
 
 TINY = PairsParams(sizes=SplitSizes(train=3000, val=1000, test=1000), shard_rows=1000, seed=3)
 

@@ -43,7 +43,7 @@ from tqdm import tqdm
 from stages.agent.policy import GridGoalExtractor
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, write_json
-from stages.encoders import EncoderFileError, load_encoder
+from stages.encoders import Encoder, EncoderFileError, load_encoder
 from stages.encoders.data import fingerprint
 from stages.encoders.train import cpu_has_bf16, resolve_device
 from stages.params import AgentParams, DatasetParams, ParamsError, TaskParams, load_params
@@ -73,30 +73,40 @@ PAPER = {
 }
 
 
+def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | None) -> Encoder | None:
+    """The encoder a reward pays by (None for sparse); a clear error for a bad reward or encoder file."""
+    if reward not in REWARDS:
+        raise ParamsError(f"reward = {reward!r}: must be one of {list(REWARDS)}")
+    if reward == "sparse":
+        return None
+    encoder = load_encoder(encoder_path, device="cpu")
+    cfg = encoder.config
+    if cfg.kind != reward:
+        raise EncoderFileError(f"{encoder_path}: a {cfg.kind} encoder, but the reward is {reward!r}")
+    if cfg.grid_size != dataset.grid_size:
+        raise EncoderFileError(
+            f"{encoder_path}: encoder for {cfg.grid_size}x{cfg.grid_size} grids, "
+            f"the dataset's mazes are {dataset.grid_size}x{dataset.grid_size}"
+        )
+    return encoder
+
+
+def task_env(sequence: MazeSequence, encoder: Encoder | None, task: TaskParams, n_envs: int) -> MazeSequenceEnv:
+    """The maze-sequence task paid by `encoder`'s checkpoints, or the sparse one where it is None."""
+    kind = "sparse" if encoder is None else "embedding"
+    return MazeSequenceEnv(
+        sequence, n_envs, kind, encoder, task.tau, task.time_limit, task.goal_reward, task.embed_batch
+    )
+
+
 def make_env(
     dataset: DatasetParams, reward: str, checkpoint_every: int, task: TaskParams, n_envs: int,
     demos_dir: Path, encoder_path: Path | None,
 ) -> SB3VecEnv:  # fmt: skip
-    """The maze-sequence task for one reward, as SB3 takes it; a clear error for a bad reward or encoder."""
-    if reward not in REWARDS:
-        raise ParamsError(f"reward = {reward!r}: must be one of {list(REWARDS)}")
-    encoder = None
-    if reward != "sparse":
-        encoder = load_encoder(encoder_path, device="cpu")
-        cfg = encoder.config
-        if cfg.kind != reward:
-            raise EncoderFileError(f"{encoder_path}: a {cfg.kind} encoder, but the reward is {reward!r}")
-        if cfg.grid_size != dataset.grid_size:
-            raise EncoderFileError(
-                f"{encoder_path}: encoder for {cfg.grid_size}x{cfg.grid_size} grids, "
-                f"the dataset's mazes are {dataset.grid_size}x{dataset.grid_size}"
-            )
+    """The training task of one reward, as SB3 takes it."""
+    encoder = reward_encoder(dataset, reward, encoder_path)
     sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every)
-    kind = "sparse" if reward == "sparse" else "embedding"
-    env = MazeSequenceEnv(
-        sequence, n_envs, kind, encoder, task.tau, task.time_limit, task.goal_reward, task.embed_batch
-    )
-    return SB3VecEnv(env)
+    return SB3VecEnv(task_env(sequence, encoder, task, n_envs))
 
 
 def update_threads(params: AgentParams) -> int:

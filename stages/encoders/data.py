@@ -1,7 +1,7 @@
 """Training data of the encoders: the video's frames once, the pair splits as index arrays.
 
 Both stages read `frames.parquet` (stages.records.read_frames) and the pair
-shards (stages.pairs.read_pairs, which checks every frame index against the
+shards (stages.records.read_pairs, which checks every frame index against the
 video); the VAE trains on the frames the pairs of each split touch, so its
 splits hold the same mazes as the TDC's.
 """
@@ -16,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.pairs import SPLITS, PairSplit, read_pairs
-from stages.records import Frames, read_frames
+from stages.records import SPLITS, Frames, PairSplit, read_frames, read_pairs
 
 
 @dataclass

@@ -53,7 +53,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from stages.jit import depends_on
-from stages.records import read_frames, read_mazes
+from stages.records import Frames, read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
 from stages.world.batched import (
     AGENT_DIR,
@@ -367,20 +367,26 @@ class MazeSequence:
     def from_demos(cls, demos_dir: str | Path, grid_size: int, checkpoint_every: int) -> MazeSequence:
         """Read `data/demos/<dataset>/`; ValueError naming the problem if it does not fit."""
         demos_dir = Path(demos_dir)
-        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, (int, np.integer)):
-            raise ValueError(f"checkpoint_every = {checkpoint_every!r}: must be an integer >= 1")
-        if checkpoint_every < 1:
-            raise ValueError(f"checkpoint_every = {checkpoint_every}: must be >= 1")
         if not demos_dir.is_dir():
             raise FileNotFoundError(f"{demos_dir}: no demos dataset there (run the demos stage first)")
         frames = read_frames(demos_dir / "frames.parquet")
         mazes = read_mazes(demos_dir / "mazes.parquet")
+        return cls.from_frames(frames, mazes, grid_size, checkpoint_every, str(demos_dir))
+
+    @classmethod
+    def from_frames(cls, frames: Frames, mazes, grid_size: int, checkpoint_every: int, where: str) -> MazeSequence:
+        """The task of a video in memory (`mazes`: its mazes.parquet rows, maze_id 0..K-1); `where`
+        names it in errors."""
+        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, (int, np.integer)):
+            raise ValueError(f"checkpoint_every = {checkpoint_every!r}: must be an integer >= 1")
+        if checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every = {checkpoint_every}: must be >= 1")
         if frames.grid_size != grid_size or (mazes.grid_size != grid_size).any():
             raise ValueError(
-                f"{demos_dir}: the demos are {frames.grid_size}x{frames.grid_size} mazes, but grid_size = {grid_size}"
+                f"{where}: the demos are {frames.grid_size}x{frames.grid_size} mazes, but grid_size = {grid_size}"
             )
         if len(frames) == 0 or not np.array_equal(mazes.maze_id.to_numpy(), np.arange(len(mazes))):
-            raise ValueError(f"{demos_dir}: mazes.parquet must list mazes 0..K-1 in order, with frames")
+            raise ValueError(f"{where}: mazes.parquet must list mazes 0..K-1 in order, with frames")
         first = mazes.first_frame.to_numpy().astype(np.int64)
         start_obs = frames.obs[first]
         k = len(first)
@@ -388,7 +394,7 @@ class MazeSequence:
         start_dir = mazes.start_dir.to_numpy().astype(np.int64)
         agent = start_obs[np.arange(k), start_pos[:, 0], start_pos[:, 1]]
         if not ((agent[:, 0] == OBJ_AGENT) & (agent[:, 2] == start_dir)).all():
-            raise ValueError(f"{demos_dir}: mazes.parquet start states do not match the first frames")
+            raise ValueError(f"{where}: mazes.parquet start states do not match the first frames")
         door_pos = np.zeros((k, MAX_DOORS, 2), dtype=np.int64)
         num_doors = np.zeros(k, dtype=np.int64)
         for m in range(k):

@@ -95,7 +95,7 @@ def read_pose(obs: np.ndarray, door_xy: np.ndarray, num_doors) -> tuple[np.ndarr
     ignored. Returns int64 arrays of length F.
     """
     f, w = obs.shape[:2]
-    flat = (obs[..., 0] == OBJ_AGENT).reshape(f, -1).argmax(axis=1)
+    flat = (obs[..., 0] == OBJ_AGENT).reshape(f, w * w).argmax(axis=1)
     x, y = flat // w, flat % w
     direction = obs[np.arange(f), x, y, 2].astype(np.int64)
     door_xy = np.broadcast_to(door_xy, (f, *np.shape(door_xy)[-2:]))
