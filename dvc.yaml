@@ -61,7 +61,7 @@ stages:
         - pairs.buckets
         - tdc
       outs:
-        - data/encoders/${key}/tdc.pt
+        - data/encoders/${key}/tdc.safetensors
         - reports/encoders/${key}/tdc:
             cache: false
 
@@ -87,7 +87,7 @@ stages:
         - datasets.${key}
         - vae
       outs:
-        - data/encoders/${key}/vae.pt
+        - data/encoders/${key}/vae.safetensors
         - reports/encoders/${key}/vae:
             cache: false
 
@@ -106,8 +106,8 @@ stages:
         - data/demos/${key}/frames.parquet
         - data/demos/${key}/mazes.parquet
         - data/pairs/${key}
-        - data/encoders/${key}/tdc.pt
-        - data/encoders/${key}/vae.pt
+        - data/encoders/${key}/tdc.safetensors
+        - data/encoders/${key}/vae.safetensors
       params:
         - analysis
       outs:
@@ -134,8 +134,8 @@ stages:
       - stages/records.py
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
-      - data/encoders/${item.dataset}/vae.pt
-      - data/encoders/${item.dataset}/tdc.pt
+      - data/encoders/${item.dataset}/vae.safetensors
+      - data/encoders/${item.dataset}/tdc.safetensors
     params:
       - datasets.${item.dataset}
       - checkpoint_every
@@ -163,8 +163,8 @@ stages:
       - stages/records.py
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
-      - data/encoders/${item.dataset}/vae.pt
-      - data/encoders/${item.dataset}/tdc.pt
+      - data/encoders/${item.dataset}/vae.safetensors
+      - data/encoders/${item.dataset}/tdc.safetensors
       - data/agents/${item.dataset}/${item.reward}/model.zip
     params:
       - datasets.${item.dataset}

@@ -36,17 +36,21 @@ task:
   embed_batch: 4096   # frames per encoder call
 
 # The encoders (stages/tdc.py, stages/vae.py; networks: stages/encoders/networks.py).
-# Defaults are the paper's (§4.2) except the budget: epochs × epoch_size is cut so
-# that all 8 encoders of the four datasets train in about 30 min on a 2-core CPU.
+# Defaults are the paper's (§4.2) except the budget, and the TDC's learning-rate schedule:
+# epochs × epoch_size is cut so that all 8 encoders of the four datasets train in about
+# 30 min on a 2-core CPU, and a one-cycle schedule gets further in that budget.
 # The paper's budget (15 full epochs of the 500k training pairs):
 #   dvc exp run -S tdc.epochs=15 -S tdc.epoch_size=0 -S tdc.val_size=0 \
 #               -S vae.epochs=15 -S vae.epoch_size=0 -S vae.val_size=0
+# and its exact recipe adds  -S tdc.schedule=constant -S tdc.lr=1.0e-4
 tdc:
   epochs: 8             # the paper: 15
   epoch_size: 50000     # pairs per epoch; 0 = all train pairs (the paper: 500k)
   val_size: 20000       # val pairs scored per epoch; 0 = all (the paper: 100k). Test: always all.
   batch_size: 128       # the paper's
-  lr: 1.0e-4            # Adam, the paper's
+  lr: 1.0e-3            # Adam; with onecycle its peak (the paper: constant 1e-4)
+  schedule: onecycle    # warm-up from lr/25, cosine decay to lr/1e4 (the paper: constant)
+  warmup: 0.15          # share of the steps warming up
   patience: 10          # early stopping on val accuracy, the paper's
   channels: 64          # conv width of the trunk
   embedding_dim: 256    # the paper's
@@ -62,6 +66,8 @@ vae:
   val_size: 20000       # frames of the first 20k val pairs; 0 = all
   batch_size: 128
   lr: 1.0e-3            # the paper gives none for its VAE; at 1e-4 this budget leaves it far from converged
+  schedule: constant
+  warmup: 0.15          # (onecycle only)
   kl_warmup_epochs: 3   # KL weight 1/4, 2/4, 3/4, then 1: without it the latent ignores the agent
   patience: 10          # early stopping on the validation negative ELBO
   channels: 64
@@ -112,4 +118,14 @@ agent:
   save_every: 50        # rollouts between resumable checkpoints
   device: cpu           # a network this small runs faster on the CPU than through CUDA
   threads: 0            # torch threads of PPO's updates, 0 = one per core (rollouts run on one)
+  seed: 0
+
+# The evaluation (stages/evaluate.py): each agent rolled out, deterministic and sampled, on its
+# training sequence, on held-out test-split mazes one by one, and on those mazes as one sequence.
+evaluate:
+  seeds: 3              # runs with sampled actions per condition, besides the deterministic one
+  train_mazes: 200      # of the training sequence (an agent solving all of them stops there)
+  heldout_mazes: 50     # test-split mazes (never seen by the encoders nor the agent)
+  gif_mazes: 3          # agent.gif: this many training mazes, then as many held-out ones
+  image_tile_px: 8
   seed: 0

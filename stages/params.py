@@ -240,7 +240,12 @@ class EncoderParams:
         0, lo=0, hi=100_000_000, help="samples (tdc: pairs, vae: frames) per epoch; 0 = the whole train split"
     )
     batch_size: int = spec(128, lo=2, hi=65536, help="samples per optimiser step (the paper: 128)")
-    lr: float = spec(1e-4, lo=1e-7, hi=1.0, help="Adam learning rate (the paper: 1e-4)")
+    lr: float = spec(1e-4, lo=1e-7, hi=1.0, help="Adam learning rate; onecycle: its peak (the paper: 1e-4)")
+    schedule: str = spec(
+        "constant", choices=("constant", "onecycle"),
+        help="onecycle: linear warm-up from lr/25 to lr, then cosine decay to lr/1e4 (the paper: constant)",
+    )  # fmt: skip
+    warmup: float = spec(0.15, lo=0.0, hi=1.0, help="onecycle: the share of the steps spent warming up")
     patience: int = spec(10, lo=1, hi=10_000, help="stop after this many epochs without a better val score")
     channels: int = spec(64, lo=2, hi=1024, help="conv width C of the trunk (blocks: C/2, C, C, then residual C)")
     downsample: str = spec("maxpool", choices=("maxpool", "stride"), help="how blocks 2 and 3 halve the grid")

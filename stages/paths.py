@@ -38,7 +38,7 @@ class DatasetPaths:
 
     def encoder(self, kind: str) -> Path:
         """`kind`: tdc or vae."""
-        return self.root / "data/encoders" / self.name / f"{kind}.pt"
+        return self.root / "data/encoders" / self.name / f"{kind}.safetensors"
 
     def encoder_reports(self, kind: str) -> Path:
         return self.root / "reports/encoders" / self.name / kind

@@ -8,7 +8,7 @@ across mazes, beside the pairs stage's oracle and the paper's Table 1.
 
     python -m stages.tdc maze16_10k              # what `dvc repro` runs
 
-Writes `data/encoders/<dataset>/tdc.pt` (stages/encoders/files.py) and
+Writes `data/encoders/<dataset>/tdc.safetensors` (stages/encoders/files.py) and
 `reports/encoders/<dataset>/tdc/{metrics.json, curves.tsv, confusion.png}`.
 An interrupted run resumes from `data/encoders/<dataset>/.tdc.ckpt`.
 """
@@ -28,7 +28,7 @@ from stages.atomic import write_json
 from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
-from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, write_curves
+from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, recipe_differences, write_curves
 from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -149,6 +149,7 @@ def run_tdc(
         "train_pairs_seen": state.samples,
         "network": cfg.to_dict(),
         "differences_from_public_code": PAPER_CODE_DIFFERENCES,
+        "differences_from_paper_recipe": recipe_differences(params),
         # Wall time varies run to run (the rest of this file does not).
         "timing": {
             "train_seconds": round(state.seconds, 1),

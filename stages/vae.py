@@ -9,7 +9,7 @@ mean is the VAE embedding. Samples are the frames the pairs of each split touch
 
     python -m stages.vae maze16_10k              # what `dvc repro` runs
 
-Writes `data/encoders/<dataset>/vae.pt` (stages/encoders/files.py) and
+Writes `data/encoders/<dataset>/vae.safetensors` (stages/encoders/files.py) and
 `reports/encoders/<dataset>/vae/{metrics.json, curves.tsv, reconstructions.png}`.
 An interrupted run resumes from `data/encoders/<dataset>/.vae.ckpt`.
 """

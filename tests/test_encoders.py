@@ -6,11 +6,13 @@ import os
 import numpy as np
 import pytest
 import torch
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
 from stages.demos import run_demos
 from stages.encoders import EncoderFileError, embed, load_encoder, save_encoder
 from stages.encoders.networks import VOCAB, CellEmbedding, Conv3x3, NetConfig, build_network, vae_loss
-from stages.encoders.train import cpu_threads, resolve_runtime
+from stages.encoders.train import cpu_threads, learning_rate, resolve_runtime
 from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams, VaeParams
 from stages.records import read_frames
@@ -43,7 +45,7 @@ def videos(tmp_path_factory):
 
 def tdc(videos, tmp_path, w=8, params=TDC, **kw):
     ds, frames, pairs, report = videos[w]
-    out = tmp_path / "enc" / "tdc.pt"
+    out = tmp_path / "enc" / "tdc.safetensors"
     m = run_tdc(ds, PAIRS.buckets, params, frames, pairs, out, tmp_path / "rep" / "tdc", report, **kw)
     return m, out
 
@@ -194,7 +196,7 @@ def test_same_seed_same_weights_and_resume(videos, tmp_path):
     _, a = tdc(videos, tmp_path / "a")
     _, b = tdc(videos, tmp_path / "b")
     _, c = tdc(videos, tmp_path / "c", params=dataclasses.replace(TDC, seed=1))
-    sa, sb, sc = (torch.load(p, weights_only=True)["state_dict"] for p in (a, b, c))
+    sa, sb, sc = (load_file(p) for p in (a, b, c))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
 
@@ -206,11 +208,11 @@ def test_same_seed_same_weights_and_resume(videos, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         tdc(videos, tmp_path / "d", on_epoch_end=stop)
     ckpt = tmp_path / "d" / "enc" / ".tdc.ckpt"
-    assert ckpt.exists() and not (tmp_path / "d" / "enc" / "tdc.pt").exists()
+    assert ckpt.exists() and not (tmp_path / "d" / "enc" / "tdc.safetensors").exists()
     seen = []
     tdc(videos, tmp_path / "d", on_epoch_end=lambda e, row: seen.append(e))
     assert seen == [2]
-    sd = torch.load(tmp_path / "d" / "enc" / "tdc.pt", weights_only=True)["state_dict"]
+    sd = load_file(tmp_path / "d" / "enc" / "tdc.safetensors")
     assert all(torch.equal(sa[k], sd[k]) for k in sa)
 
 
@@ -225,6 +227,37 @@ def test_vae_stage(videos, tmp_path):
     assert curves[0].split("\t") == ["epoch", "train_loss", "train_acc", "val_loss", "val_acc"]
     z = embed(out, read_frames(frames).obs)
     assert z.shape[1] == 4 and np.isfinite(z).all()
+
+
+def test_an_encoder_file_is_the_same_bytes_in_any_process(tmp_path):
+    """Same weights → same file, so DVC sees an unchanged output when a retrain reproduces them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, torch; from stages.encoders import save_encoder;"
+        "from stages.encoders.networks import NetConfig, build_network;"
+        "cfg = NetConfig('tdc', 8, channels=4, embedding_dim=8); torch.manual_seed(0);"
+        "save_encoder(sys.argv[1], build_network(cfg), cfg, {'note': 'x'})"
+    )
+    for name in ("a.safetensors", "b.safetensors"):
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / name)], check=True, cwd=os.getcwd())
+    cfg = NetConfig("tdc", 8, channels=4, embedding_dim=8)
+    torch.manual_seed(0)
+    save_encoder(tmp_path / "c.safetensors", build_network(cfg), cfg, {"note": "x"})
+    a, b, c = ((tmp_path / f"{k}.safetensors").read_bytes() for k in "abc")
+    assert a == b == c
+
+
+def test_learning_rate_schedules():
+    const = dataclasses.replace(TDC, lr=3e-4)
+    assert {learning_rate(const, s, 100) for s in range(100)} == {3e-4}
+    one = dataclasses.replace(TDC, lr=1e-3, schedule="onecycle", warmup=0.2)
+    rates = [learning_rate(one, s, 1000) for s in range(1000)]
+    assert rates[0] == pytest.approx(1e-3 / 25) and rates[200] == pytest.approx(1e-3) and max(rates) <= 1e-3
+    assert all(a < b for a, b in zip(rates[:200], rates[1:201]))  # warm-up: rising
+    assert all(a > b for a, b in zip(rates[200:-1], rates[201:]))  # then decaying
+    assert learning_rate(one, 1000, 1000) == pytest.approx(1e-3 / 1e4)
 
 
 def test_kl_warmup():
@@ -243,8 +276,7 @@ def test_vae_resume_matches(videos, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_vae(ds, params, frames, pairs, tmp_path / "b.pt", tmp_path / "rb", on_epoch_end=stop)
     run_vae(ds, params, frames, pairs, tmp_path / "b.pt", tmp_path / "rb")
-    sa, sb = (torch.load(tmp_path / p, weights_only=True)["state_dict"] for p in ("a.pt", "b.pt"))
-    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()  # same weights, same bytes
 
 
 # ---------------------------------------------------------------- bad input
@@ -266,15 +298,17 @@ def test_corrupt_or_truncated_encoder_file(videos, tmp_path):
     truncated, garbage, other = tmp_path / "truncated.pt", tmp_path / "garbage.pt", tmp_path / "other.pt"
     truncated.write_bytes(data[: len(data) // 2])
     garbage.write_bytes(b"not a torch file" * 10)
-    torch.save({"weights": torch.zeros(3)}, other)
+    save_file({"weights": torch.zeros(3)}, other)
     for p in (truncated, garbage):
         with pytest.raises(EncoderFileError, match=rf"{p}: not a readable encoder file"):
             load_encoder(p)
     with pytest.raises(EncoderFileError, match=rf"{other}: not an encoder file"):
         load_encoder(other)
-    payload = torch.load(out, weights_only=True)
-    del payload["state_dict"]["phi.fc.weight"]
-    torch.save(payload, other)
+    with safe_open(str(out), "pt") as f:
+        metadata = f.metadata()
+    state = load_file(out)
+    del state["phi.fc.weight"]
+    save_file(state, other, metadata=metadata)
     with pytest.raises(EncoderFileError, match=rf"(?s){other}: encoder file does not rebuild.*phi.fc.weight"):
         load_encoder(other)
     with pytest.raises(EncoderFileError, match="no encoder file"):

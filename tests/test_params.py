@@ -91,3 +91,25 @@ def test_bad_params_write_nothing(tmp_path, monkeypatch):
     with pytest.raises(ParamsError, match="max_rooms = 9"):
         demos.main(["maze8"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml"]
+
+
+def test_the_documented_paper_recipe_command_gives_the_papers_tdc_training():
+    """params.yaml's comment gives the `dvc exp run -S ...` of the paper's budget and recipe: applied
+    to params.yaml, it must leave nothing of the encoders' optimisation that differs from the paper."""
+    from pathlib import Path
+
+    from stages.encoders.report import recipe_differences
+
+    text = Path("params.yaml").read_text()
+    overrides = [tok for line in text.splitlines() if line.lstrip().startswith("#") for tok in line.split()
+                 if "=" in tok and tok.split("=")[0].startswith(("tdc.", "vae."))]  # fmt: skip
+    raw = yaml.safe_load(text)
+    for tok in overrides:
+        key, value = tok.split("=")
+        section, field = key.split(".")
+        raw[section][field] = yaml.safe_load(value)
+    params = parse_params(raw)
+    assert recipe_differences(params.tdc) == []
+    assert (params.tdc.lr, params.tdc.schedule, params.tdc.epochs, params.tdc.epoch_size) == (1e-4, "constant", 15, 0)
+    assert params.vae.epochs == 15 and params.vae.epoch_size == 0
+    assert recipe_differences(load_params("params.yaml").tdc) != []  # the default departs, and says so

@@ -63,7 +63,7 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int, s
         def train(mode, epoch, size, runs=runs, task=task, gen=gen):
             runtime, model, opt = runs[mode]
             order = torch.from_numpy(epoch_order(0, epoch, task.train_size, size))
-            return train_epoch(model, task, opt, runtime, order, params.batch_size, gen, epoch, False)
+            return train_epoch(model, task, opt, runtime, order, params, gen, epoch, False)
 
         for mode in runs:  # warm-up: oneDNN picks and caches its kernels
             train(mode, 0, 3 * params.batch_size)

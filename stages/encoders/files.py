@@ -1,24 +1,26 @@
-"""Encoder files (`data/encoders/<dataset>/{tdc,vae}.pt`) and the one way to embed with them.
+"""Encoder files (`data/encoders/<dataset>/{tdc,vae}.safetensors`) and the one way to embed with them.
 
-An encoder file is a `torch.save`d dict of plain values and tensors (loadable
-with `weights_only=True`, so loading runs no pickled code):
+An encoder file is a safetensors file: the weights (fp32), and as its string metadata
 
     format        "tdc-maze-encoder"
-    version       1
-    config        networks.NetConfig as a dict: enough to rebuild the network
-    state_dict    the weights (fp32)
-    info          free-form provenance: dataset, params, best epoch, ...
+    version       "2"
+    config        networks.NetConfig as JSON: enough to rebuild the network
+    info          free-form provenance as JSON: dataset, params, best epoch, ...
+
+Loading runs no pickled code, and the same weights give the same bytes (so DVC sees an unchanged
+output when a retrain reproduces them).
 
 Analyses, the agent and outside users embed observations with `embed`:
 
     from stages.encoders import embed, load_encoder
-    phi = load_encoder("data/encoders/maze16_10k/tdc.pt")
+    phi = load_encoder("data/encoders/maze16_10k/tdc.safetensors")
     z = embed(phi, frames.obs)        # uint8[N, W, W, 3] -> float32[N, d]
     z = phi(frames.obs)               # the same (an Encoder is a callable)
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,7 +31,7 @@ from stages.atomic import atomic_path
 from stages.encoders.networks import CHANNEL_NAMES, VOCAB, Conv3x3, NetConfig, build_network
 from stages.encoders.train import resolve_device
 
-FORMAT, VERSION = "tdc-maze-encoder", 1
+FORMAT, VERSION = "tdc-maze-encoder", 2
 
 
 class EncoderFileError(ValueError):
@@ -37,10 +39,23 @@ class EncoderFileError(ValueError):
 
 
 def save_encoder(path: str | Path, model: torch.nn.Module, cfg: NetConfig, info: dict) -> None:
+    from safetensors.torch import save
+
     state = {k: v.detach().cpu().float() if v.is_floating_point() else v.cpu() for k, v in model.state_dict().items()}
-    payload = {"format": FORMAT, "version": VERSION, "config": cfg.to_dict(), "state_dict": state, "info": info}
+    state = {k: v.contiguous() for k, v in sorted(state.items())}
+    dumps = lambda obj: json.dumps(obj, sort_keys=True, separators=(",", ":"))  # noqa: E731
+    metadata = {"format": FORMAT, "version": str(VERSION), "config": dumps(cfg.to_dict()), "info": dumps(info)}
     with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+        tmp.write_bytes(_sorted_header(save(state, metadata=metadata)))
+
+
+def _sorted_header(raw: bytes) -> bytes:
+    """A safetensors file with its JSON header's keys sorted: the library writes the metadata in hash
+    order, which changes from process to process. Offsets count from the data, so they stay right."""
+    n = int.from_bytes(raw[:8], "little")
+    header = json.dumps(json.loads(raw[8 : 8 + n]), sort_keys=True, separators=(",", ":")).encode()
+    header += b" " * (-len(header) % 8)  # the format aligns the data to 8 bytes
+    return len(header).to_bytes(8, "little") + header + raw[8 + n :]
 
 
 @dataclass
@@ -71,22 +86,27 @@ def load_encoder(path: str | Path, device: str = "auto") -> Encoder:
     path = Path(path)
     if not path.exists():
         raise EncoderFileError(f"{path}: no encoder file (run the tdc or vae stage first)")
+    from safetensors import safe_open
+
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated zip, random bytes, pickled code, ...
+        with safe_open(str(path), framework="pt", device="cpu") as f:
+            metadata = f.metadata() or {}
+            state = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
+    except Exception as e:  # truncated file, random bytes, another format, ...
         raise EncoderFileError(f"{path}: not a readable encoder file ({type(e).__name__}: {e})") from e
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+    if metadata.get("format") != FORMAT:
         raise EncoderFileError(f"{path}: not an encoder file (no format '{FORMAT}')")
-    if payload.get("version") != VERSION:
-        raise EncoderFileError(f"{path}: encoder file version {payload.get('version')}, this code reads {VERSION}")
+    if metadata.get("version") != str(VERSION):
+        raise EncoderFileError(f"{path}: encoder file version {metadata.get('version')}, this code reads {VERSION}")
     try:
-        cfg = NetConfig(**payload["config"])
+        cfg = NetConfig(**json.loads(metadata["config"]))
         network = build_network(cfg)
-        network.load_state_dict(payload["state_dict"])  # strict: every weight present, every shape right
+        network.load_state_dict(state)  # strict: every weight present, every shape right
+        info = json.loads(metadata.get("info", "{}"))
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise EncoderFileError(f"{path}: encoder file does not rebuild its network ({e})") from e
     dev = resolve_device(device)
-    return Encoder(path, cfg, for_inference(network, dev), dev, payload.get("info", {}))
+    return Encoder(path, cfg, for_inference(network, dev), dev, info)
 
 
 def for_inference(network: torch.nn.Module, device: torch.device) -> torch.nn.Module:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import math
 import os
 import time
 from collections.abc import Callable
@@ -179,9 +180,11 @@ RESUMABLE_PARAMS = ("eval_batch_size", "threads", "epochs", "patience")
 
 
 def run_fingerprint(params: EncoderParams, runtime: Runtime, *parts) -> str:
-    """What a checkpoint must match to be resumed: the training params (but RESUMABLE_PARAMS),
-    `parts` (network config, data digest, ...) and the precision."""
-    train_params = {k: v for k, v in asdict(params).items() if k not in RESUMABLE_PARAMS}
+    """What a checkpoint must match to be resumed: the training params (but RESUMABLE_PARAMS; the
+    epochs count where the learning rate's schedule spans them), `parts` (network config, data
+    digest, ...) and the precision."""
+    resumable = [k for k in RESUMABLE_PARAMS if not (k == "epochs" and params.schedule != "constant")]
+    train_params = {k: v for k, v in asdict(params).items() if k not in resumable}
     return fingerprint(train_params, *parts, runtime.describe()["precision"])
 
 
@@ -253,7 +256,7 @@ def fit(
         order = order.to(runtime.device)
         generator = torch.Generator(runtime.device).manual_seed(params.seed * 100_003 + epoch)
         task.begin_epoch(epoch)
-        train = train_epoch(model, task, optimizer, runtime, order, params.batch_size, generator, epoch, progress)
+        train = train_epoch(model, task, optimizer, runtime, order, params, generator, epoch, progress)
         model.eval()
         with torch.inference_mode(), runtime.autocast():
             val = task.evaluate(model, "val")
@@ -290,18 +293,44 @@ def fit(
     return state
 
 
-def train_epoch(model, task: Task, optimizer, runtime: Runtime, order, batch_size, generator, epoch, progress):
-    model.train()
-    loss_sum = torch.zeros((), device=runtime.device)
-    correct = torch.zeros((), device=runtime.device)
-    seen, n = 0, len(order)
-    # A last batch of one sample cannot be batch-normalised; fold it into the one before.
+def learning_rate(params: EncoderParams, step: int, total: int) -> float:
+    """The rate of optimiser step `step` of `total`: constant, or one cycle (linear warm-up from
+    lr/25 to lr over the first `warmup` share, then cosine decay to lr/1e4)."""
+    if params.schedule == "constant":
+        return params.lr
+    ramp = params.warmup * total
+    if step < ramp:
+        return params.lr * (1 / 25 + (1 - 1 / 25) * step / ramp)
+    done = (step - ramp) / max(total - ramp, 1)
+    low = params.lr / 1e4
+    return low + (params.lr - low) * 0.5 * (1 + math.cos(math.pi * min(done, 1.0)))
+
+
+def batch_starts(n: int, batch_size: int) -> list[int]:
+    """First sample of each batch of an epoch of n; a last batch of one sample (it cannot be
+    batch-normalised) is folded into the one before."""
     starts = list(range(0, n, batch_size))
     if len(starts) > 1 and n - starts[-1] < 2:
         starts.pop()
+    return starts
+
+
+def train_epoch(
+    model, task: Task, optimizer, runtime: Runtime, order, params: EncoderParams, generator, epoch, progress
+):
+    model.train()
+    batch_size = params.batch_size
+    loss_sum = torch.zeros((), device=runtime.device)
+    correct = torch.zeros((), device=runtime.device)
+    seen, n = 0, len(order)
+    starts = batch_starts(n, batch_size)
+    first, total = (epoch - 1) * len(starts), params.epochs * len(starts)  # every epoch has as many steps
     bar = tqdm(total=n, desc=f"{task.name} epoch {epoch}", unit=task.unit, unit_scale=True, disable=not progress)
     for k, s in enumerate(starts):
         idx = order[s : starts[k + 1] if k + 1 < len(starts) else n]
+        if params.schedule != "constant":
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(params, first + k, total)
         with runtime.autocast():
             loss, hits = task.train_loss(model, idx, generator)
         optimizer.zero_grad(set_to_none=True)
