@@ -47,6 +47,7 @@ stages:
       cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.tdc ${key}
       deps:
         - stages/tdc.py
+        - stages/paper.py
         - stages/encoders/networks.py
         - stages/encoders/train.py
         - stages/encoders/data.py
@@ -97,6 +98,7 @@ stages:
       cmd: python -m stages.analysis ${key}
       deps:
         - stages/analysis.py
+        - stages/paper.py
         - stages/plots.py
         - stages/expert/oracle.py
         - stages/expert/bfs.py
@@ -125,6 +127,7 @@ stages:
       - stages/agent/train.py
       - stages/agent/policy.py
       - stages/agent/vec_env.py
+      - stages/paper.py
       - stages/plots.py
       - stages/task
       - stages/world/batched.py
@@ -154,6 +157,7 @@ stages:
     cmd: python -m stages.evaluate ${item.dataset} ${item.reward}
     deps:
       - stages/evaluate.py
+      - stages/paper.py
       - stages/agent/train.py
       - stages/agent/policy.py
       - stages/task
@@ -176,6 +180,33 @@ stages:
     outs:
       - data/eval/${item.dataset}/${item.reward}/rollouts.mcap
       - reports/eval/${item.dataset}/${item.reward}:
+          cache: false
+
+  report:
+    cmd: python -m stages.report
+    deps:
+      - stages/report.py
+      - stages/paper.py
+      - stages/plots.py
+      - reports/encoders
+      - reports/pairs
+      - reports/analysis
+      - reports/agents
+      - reports/eval
+      - reports/experiments
+    params:
+      - datasets
+      - checkpoint_every
+      - task
+      - agent.datasets
+      - agent.total_timesteps
+    outs:
+      - reports/report.md:
+          cache: false
+      - reports/report:
+          cache: false
+    metrics:
+      - reports/summary.json:
           cache: false
 
 metrics:

@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from stages import paper
 from stages.atomic import atomic_path, write_json
 from stages.encoders import Encoder, EncoderFileError, load_encoder
 from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
@@ -44,8 +45,6 @@ from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
 from stages.records import Frames, read_frames, read_mazes, read_pairs
 
 REPRESENTATIONS = ("tdc", "vae", "raw")
-#: The paper's Table 2 by grid size (its k is the cosine one; its ρ are Pearson, against the time difference).
-PAPER_TABLE2 = {8: {"k": 1.0, "rho_emb": 0.739, "rho_raw": 0.314}, 16: {"k": 0.99, "rho_emb": 0.856, "rho_raw": 0.640}}
 
 
 def unit_rows(z: np.ndarray) -> np.ndarray:
@@ -214,7 +213,7 @@ def run_analysis(
         metrics[split] = figures
         if split == "test":
             plots = (emb, a_in, b_in, mazes[: params.pca_mazes])
-    metrics["paper_table2"] = PAPER_TABLE2[dataset.grid_size]
+    metrics["paper_table2"] = paper.TABLE2[dataset.grid_size]
     metrics["params"] = asdict(params)
 
     report_dir = Path(report_dir)

@@ -32,7 +32,8 @@ import torch
 from stable_baselines3 import PPO
 from tqdm import tqdm
 
-from stages.agent.train import PAPER, reward_encoder, task_env
+from stages import paper
+from stages.agent.train import reward_encoder, task_env
 from stages.atomic import atomic_path, write_json
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
 from stages.paths import DatasetPaths
@@ -355,7 +356,7 @@ def run_evaluate(
         "model_timesteps": int(model.num_timesteps),
         **{name: condition_metrics(eps, reward == "sparse") for name, eps in episodes.items()},
         "heldout_seen_by_encoders": seen,
-        "paper": PAPER.get((dataset.grid_size, checkpoint_every, reward)),
+        "paper": paper.AGENTS.get((dataset.grid_size, checkpoint_every, reward)),
         "frames": frames,
         "timing": {"play_seconds": round(play_seconds, 1), "total_seconds": round(time.perf_counter() - t0, 1)},
     }

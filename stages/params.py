@@ -283,6 +283,9 @@ class VaeParams(EncoderParams):
     kl_warmup_epochs: int = spec(
         3, lo=0, hi=10_000, help="KL weight ramps 1/(n+1), 2/(n+1), ... to 1 over the first n epochs; 0 = none"
     )
+    agent_weight: float = spec(
+        1.0, lo=1.0, hi=1e6, help="training weight of the agent cell's reconstruction; 1 = the plain ELBO"
+    )
 
 
 @dataclass(frozen=True)

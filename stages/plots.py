@@ -7,16 +7,18 @@ from pathlib import Path
 
 from stages.atomic import atomic_path
 
-BLUE, ORANGE, GREEN = (31, 119, 180), (255, 127, 14), (44, 160, 44)
+BLUE, ORANGE, GREEN, RED = (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
 
 
 @dataclass
 class Series:
-    """One line: (x, y) points; `band`, optional (x, low, high) points shaded around it."""
+    """One line: (x, y) points; `band`, optional (x, low, high) points shaded around it; `label`, its
+    name in the panel's legend (none drawn when no line of a panel has one)."""
 
     points: list[tuple[float, float]]
     color: tuple[int, int, int] = BLUE
     band: list[tuple[float, float, float]] = field(default_factory=list)
+    label: str = ""
 
 
 def line_panels(
@@ -51,5 +53,9 @@ def line_panels(
             xy = [at(x, v) for x, v in s.points]
             if len(xy) > 1:
                 draw.line(xy, fill=s.color, width=2)
+        for j, s in enumerate(s for s in lines if s.label):  # the legend, on the label's row
+            x = w - 12 - 130 * (len([s for s in lines if s.label]) - j)
+            draw.line([(x, y0 + 8), (x + 16, y0 + 8)], fill=s.color, width=3)
+            draw.text((x + 20, y0 + 2), s.label, fill="black", font=font)
     with atomic_path(path) as tmp:
         img.save(tmp, format="PNG")

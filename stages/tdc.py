@@ -24,11 +24,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from stages import paper
 from stages.atomic import write_json
 from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
-from stages.encoders.report import PAPER_TABLE1, confusion, confusion_png, recipe_differences, write_curves
+from stages.encoders.report import confusion, confusion_png, recipe_differences, write_curves
 from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -141,7 +142,7 @@ def run_tdc(
         "dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes},
         "test": test,
         "oracle_test": oracle["test"] if oracle else None,
-        "paper_table1": PAPER_TABLE1.get((dataset.grid_size, dataset.mazes)),
+        "paper_table1": paper.TABLE1.get((dataset.grid_size, dataset.mazes)),
         "best_val_accuracy": round(state.best_score, 4),
         "best_epoch": state.best_epoch,
         "epochs_run": state.epoch,

@@ -63,7 +63,10 @@ class FrameTask:
 
     name, unit = "vae", "frame"
 
-    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int, kl_warmup_epochs: int = 0):
+    def __init__(
+        self, data: EncoderData, runtime: Runtime, eval_batch_size: int, kl_warmup_epochs: int = 0,
+        agent_weight: float = 1.0,
+    ):  # fmt: skip
         dev = runtime.device
         self.obs = torch.from_numpy(np.ascontiguousarray(data.frames.obs)).to(dev)
         self.splits = {s: torch.from_numpy(data.split_frames(s)).to(dev) for s in data.pairs}
@@ -72,6 +75,7 @@ class FrameTask:
         self.device = dev
         self.kl_warmup_epochs = kl_warmup_epochs
         self.kl_weight = 1.0
+        self.agent_weight = agent_weight
 
     def begin_epoch(self, epoch):
         self.kl_weight = kl_weight(epoch, self.kl_warmup_epochs)
@@ -79,7 +83,10 @@ class FrameTask:
     def train_loss(self, model, idx, generator):
         x = self.obs[self.splits["train"][idx]]
         logits, mean, log_var = model(x, generator)
-        _, recon, kl = vae_loss(logits, x, mean, log_var)
+        weight = None
+        if self.agent_weight != 1.0:  # the agent's cell counts agent_weight times in training
+            weight = 1.0 + (self.agent_weight - 1.0) * (x[..., 0] == OBJ_AGENT).float()
+        _, recon, kl = vae_loss(logits, x, mean, log_var, weight)
         return recon + self.kl_weight * kl, cell_hits(logits, x)[0].sum()
 
     def evaluate(self, model, split: str) -> dict:
@@ -149,7 +156,7 @@ def run_vae(
     )
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
-    task = FrameTask(data, runtime, params.eval_batch_size, params.kl_warmup_epochs)
+    task = FrameTask(data, runtime, params.eval_batch_size, params.kl_warmup_epochs, params.agent_weight)
     key = run_fingerprint(params, runtime, cfg.to_dict(), data.digest())
     checkpoint = checkpoint_path(out_path)
     state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
@@ -182,7 +189,8 @@ def run_vae(
             "decoder: Linear to C/2 x W x W, two conv-BN-ReLU blocks, 1x1 conv (networks.VAE explains why)",
             f"Adam lr {params.lr} (the paper gives the TDC's, 1e-4, not the VAE's)",
             f"KL weight warmed up over {params.kl_warmup_epochs} epochs; scores are the true ELBO",
-        ],
+        ] + ([f"the agent's cell weighs {params.agent_weight:g}x in the training reconstruction (not the ELBO)"]
+             if params.agent_weight != 1.0 else []),  # fmt: skip
         "timing": {
             "train_seconds": round(state.seconds, 1),
             "frames_per_second": round(state.samples / max(state.seconds, 1e-9), 1),

@@ -40,6 +40,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import LinearSchedule
 from tqdm import tqdm
 
+from stages import paper
 from stages.agent.policy import GridGoalExtractor
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, write_json
@@ -60,18 +61,6 @@ CURVE_COLUMNS = (
     "steps_per_second",
 )  # fmt: skip
 WINDOW = 16
-#: What the paper reports (§5.2, read off Figures 8-11), by (grid size, checkpoint_every, reward).
-PAPER = {
-    (8, 4, "sparse"): {"mean_steps_per_maze": "~15"},
-    (8, 4, "vae"): {"mean_steps_per_maze": "<10", "max_checkpoint": "~50"},
-    (8, 4, "tdc"): {"mean_steps_per_maze": "<10", "max_checkpoint": "~80"},
-    (16, 4, "sparse"): {"mean_steps_per_maze": "100+ (never solves a maze)"},
-    (16, 4, "vae"): {"mean_steps_per_maze": "~30", "max_checkpoint": "~35"},
-    (16, 4, "tdc"): {"mean_steps_per_maze": "~30", "max_checkpoint": "~80"},
-    (16, 8, "vae"): {"mean_steps_per_maze": "~40"},
-    (16, 8, "tdc"): {"mean_steps_per_maze": "~40"},
-}
-
 
 def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | None) -> Encoder | None:
     """The encoder a reward pays by (None for sparse); a clear error for a bad reward or encoder file."""
@@ -410,7 +399,7 @@ def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetP
             "all_mazes": round(float(expert_length.mean()), 3),
             "first_mazes": round(float(first.mean()), 3),
         },
-        "paper": PAPER.get((dataset.grid_size, every, reward)),
+        "paper": paper.AGENTS.get((dataset.grid_size, every, reward)),
     }
 
 

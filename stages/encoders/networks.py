@@ -277,14 +277,23 @@ class VAE(nn.Module):
         return self.decode(z), mean, log_var
 
 
-def vae_loss(logits: list[torch.Tensor], obs: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor):
-    """Negative ELBO per frame (nats), and its reconstruction part.
+def vae_loss(
+    logits: list[torch.Tensor], obs: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor,
+    cell_weight: torch.Tensor | None = None,
+):  # fmt: skip
+    """Negative ELBO per frame (nats), its reconstruction part and its KL.
 
-    Reconstruction: cross-entropy summed over the W·W cells and 3 channels;
-    KL(q(z|x) ‖ N(0, I)) summed over latent dimensions; both averaged over frames.
+    Reconstruction: cross-entropy summed over the W·W cells and 3 channels (each cell's terms
+    times `cell_weight[N, W, W]` when given: then not the ELBO); KL(q(z|x) ‖ N(0, I)) summed
+    over latent dimensions; both averaged over frames.
     """
     target = obs.long()
-    recon = sum(F.cross_entropy(lg.float(), target[..., i], reduction="sum") for i, lg in enumerate(logits)) / len(obs)
+    if cell_weight is None:
+        recon = sum(F.cross_entropy(lg.float(), target[..., i], reduction="sum") for i, lg in enumerate(logits))
+    else:
+        recon = sum((F.cross_entropy(lg.float(), target[..., i], reduction="none") * cell_weight).sum()
+                    for i, lg in enumerate(logits))  # fmt: skip
+    recon = recon / len(obs)
     mean, log_var = mean.float(), log_var.float()
     kl = 0.5 * (mean.pow(2) + log_var.exp() - 1 - log_var).sum(1).mean()
     return recon + kl, recon, kl

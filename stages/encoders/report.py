@@ -8,9 +8,6 @@ import numpy as np
 
 from stages.atomic import atomic_path
 
-#: The paper's Table 1: TDC test accuracy by (grid size, mazes).
-PAPER_TABLE1 = {(8, 1000): 0.84, (8, 10000): 0.88, (16, 1000): 0.90, (16, 10000): 0.96}
-
 
 def recipe_differences(params, paper_lr: float | None = 1e-4) -> list[str]:
     """How an encoder's optimisation departs from the paper's §4.2 (Adam at 1e-4, batch 128, 15

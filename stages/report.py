@@ -1,0 +1,315 @@
+"""Stage `report`: every table and figure of the paper, ours beside the paper's, in `reports/report.md`.
+
+Reads what the other stages wrote under `reports/` (and, for Figure 10 and the paper-budget runs,
+the experiments' results committed under `reports/experiments/`) and writes
+    reports/report.md      the tables, the figures, the parameters behind them, a short reading
+    reports/report/*.png   Figure 7 (16×16 TDC training), Figures 8-11 (agents), the paper-budget agents
+    reports/summary.json   the headline numbers, a DVC metric: `dvc exp show` reads them
+A stage output that is missing is reported as missing, not skipped silently.
+
+    python -m stages.report            # what `dvc repro` runs
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from stages.atomic import atomic_path, write_json
+from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
+from stages.params import Params, load_params
+from stages.paths import DatasetPaths
+from stages.plots import BLUE, GREEN, ORANGE, RED, Series, line_panels
+
+REWARDS = {"sparse": ("RL (sparse)", GREEN), "vae": ("VAE", ORANGE), "tdc": ("TDC (ours)", BLUE)}
+#: Where committed copies of experiment results live; each run folder as reports/agents/<ds>/<reward>.
+EXPERIMENTS = Path("reports/experiments")
+FIGURE10 = EXPERIMENTS / "checkpoint_every_8"
+FIGURE10_COMMAND = "dvc exp run -S checkpoint_every=8"
+
+
+def load(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def read_tsv(path: Path) -> list[dict] | None:
+    """A curves TSV as rows of floats (None for empty cells), or None if the file is missing."""
+    if not path.exists():
+        return None
+    head, *lines = path.read_text().splitlines()
+    cols = head.split("\t")
+    cell = lambda v: None if not v else int(v) if v.lstrip("-").isdigit() else float(v)  # noqa: E731
+    return [{c: cell(v) for c, v in zip(cols, line.split("\t"))} for line in lines]
+
+
+def fmt(v, pct: bool = False, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if pct:
+        return f"{100 * v:.1f} %"
+    return f"{v:,.{digits}g}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
+
+
+def table(headers: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    return "\n".join(lines + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
+def grid_name(size: int) -> str:
+    return f"{size}×{size}"
+
+
+# ---------------------------------------------------------------- sections
+
+
+def table1(params: Params, root: Path) -> tuple[str, dict]:
+    rows, summary = [], {}
+    for name, ds in params.datasets.items():
+        p = DatasetPaths(name, root)
+        m, pairs = load(p.encoder_reports("tdc") / "metrics.json"), load(p.pairs_report)
+        paper = TABLE1.get((ds.grid_size, ds.mazes))
+        if m is None:
+            rows.append([name, "not built", "", "", "", fmt(paper, True), ""])
+            continue
+        t, o = m["test"], (pairs or {}).get("test", {}).get("oracle_accuracy", {})
+        summary[name] = t["accuracy"]
+        budget = f"{m['epochs_run']} × {m['train_pairs_seen'] // max(m['epochs_run'], 1):,}"
+        rows.append([f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", fmt(t["accuracy"], True), fmt(t["within_maze"], True),
+                     fmt(t["cross_maze"], True), f"{fmt(o.get('all'), True)} / {fmt(o.get('cross_maze'), True)}",
+                     fmt(paper, True), budget])  # fmt: skip
+    headers = ["dataset", "TDC test", "within maze", "cross maze", "oracle (all / cross)", "paper", "epochs × pairs"]
+    return table(headers, rows), summary
+
+
+def vae_table(params: Params, root: Path) -> str:
+    rows = []
+    for name, ds in params.datasets.items():
+        m = load(DatasetPaths(name, root).encoder_reports("vae") / "metrics.json")
+        if m is None:
+            rows.append([name, "not built", "", "", ""])
+            continue
+        t = m["test"]
+        rows.append([f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", fmt(t["neg_elbo"]), fmt(t["kl"]),
+                     fmt(t["cell_accuracy"], True), fmt(t["agent_accuracy"], True)])  # fmt: skip
+    return table(["dataset", "test −ELBO", "KL", "cells decoded", "agent decoded"], rows)
+
+
+def figure7(params: Params, root: Path, out: Path) -> str:
+    panels = {"accuracy": [], "loss": []}
+    colors = iter([BLUE, ORANGE, GREEN, RED])
+    for name, ds in params.datasets.items():
+        rows = read_tsv(DatasetPaths(name, root).encoder_reports("tdc") / "curves.tsv")
+        if ds.grid_size != 16 or not rows:
+            continue
+        c_train, c_val = next(colors), next(colors)
+        for metric in panels:
+            for split, color in (("train", c_train), ("val", c_val)):
+                pts = [(r["epoch"], r[f"{split}_{'acc' if metric == 'accuracy' else 'loss'}"]) for r in rows]
+                panels[metric].append(Series(pts, color, label=f"{name} {split}"))
+    if not panels["accuracy"]:
+        return "_No 16×16 TDC was trained._"
+    line_panels(out / "figure7_tdc_training.png", "Figure 7: 16x16 TDC training", list(panels.items()), "epoch")
+    return f"![Figure 7](report/figure7_tdc_training.png)\n\nThe paper: {FIGURE7}."
+
+
+def table2(params: Params, root: Path) -> tuple[str, dict]:
+    rows, summary = [], {}
+    for name, ds in params.datasets.items():
+        m, paper = load(DatasetPaths(name, root).analysis_reports / "metrics.json"), TABLE2[ds.grid_size]
+        if m is None:
+            rows.append([name, "not built", "", "", "", "", f"{paper['k']} / {paper['rho_emb']} / {paper['rho_raw']}"])
+            continue
+        t = m["test"]
+        pt, wm = t["rho"]["pair_task"], t["rho"]["within_maze"]
+        summary[name] = pt["tdc"]["pearson_dt"]
+        theirs = f"{paper['k']} / {paper['rho_emb']} / {paper['rho_raw']}"
+        rows.append([f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", fmt(t["k"]["tdc"]["cosine"]),
+                     fmt(pt["tdc"]["pearson_dt"]), fmt(pt["raw"]["pearson_dt"]), fmt(pt["vae"]["pearson_dt"]),
+                     fmt(wm["tdc"]["pearson_bfs"]), theirs])  # fmt: skip
+    headers = ["dataset", "k (TDC, cosine)", "ρ_emb", "ρ_raw", "ρ_VAE", "ρ_emb vs BFS, within maze",
+               "paper k / ρ_emb / ρ_raw"]  # fmt: skip
+    return table(headers, rows), summary
+
+
+def agent_runs(folder_of, datasets: list[str]) -> dict[str, dict[str, tuple[dict | None, list | None]]]:
+    """(metrics, curves) of each dataset's runs, by reward; `folder_of(dataset, reward)` → its folder."""
+    return {
+        ds: {r: (load(folder_of(ds, r) / "metrics.json"), read_tsv(folder_of(ds, r) / "curves.tsv")) for r in REWARDS}
+        for ds in datasets
+    }
+
+
+def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, label: str) -> bool:
+    lines = [
+        Series([(r["timesteps"], r[column]) for r in curves if r[column] is not None], color, label=name)
+        for reward, (name, color) in REWARDS.items()
+        if (curves := runs[reward][1])
+    ]
+    if not lines:
+        return False
+    line_panels(path, title, [(label, lines)], "timesteps")
+    return True
+
+
+def agent_table(params: Params, runs: dict, every: int) -> str:
+    rows = []
+    for ds_name, by_reward in runs.items():
+        ds = params.datasets[ds_name]
+        for reward, (m, _) in by_reward.items():
+            paper = AGENTS.get((ds.grid_size, every, reward)) or {}
+            if m is None:
+                rows.append([ds_name, reward, "not run", "", "", "", "", ""])
+                continue
+            f, b = m["final"], m["best"]
+            ckpt = "–" if reward == "sparse" else f"{fmt(f['max_checkpoint'])} (best {fmt(b['max_checkpoint'])})"
+            rows.append([ds_name, REWARDS[reward][0], fmt(m["timesteps"]), fmt(f["mean_steps_per_maze"]),
+                         fmt(m["expert_steps_per_maze"]["first_mazes"]), paper.get("mean_steps_per_maze", "–"), ckpt,
+                         paper.get("max_checkpoint", "–")])  # fmt: skip
+    headers = ["dataset", "reward", "timesteps", "steps per solved maze", "expert", "paper",
+               "max checkpoint", "paper"]  # fmt: skip
+    return table(headers, rows)
+
+
+def agents_section(params: Params, out: Path, folder_of, every: int, tag: str) -> str:
+    """Figures 8, 9, 11 (and 10 for checkpoints every 8) and the table, for one set of runs."""
+    runs = agent_runs(folder_of, [d for d in params.agent.datasets if d in params.datasets])
+    parts = [agent_table(params, runs, every)]
+    for ds_name, by_reward in runs.items():
+        size = params.datasets[ds_name].grid_size
+        figure = {8: "8", 16: "9" if every == 4 else "10"}[size]
+        name = f"{tag}_{ds_name}"
+        title = f"{ds_name}, checkpoints every {every}"
+        if agent_figure(out / f"{name}_steps.png", f"Figure {figure}: {title}", by_reward, "mean_steps_per_maze",
+                        "mean steps per solved maze"):  # fmt: skip
+            parts.append(f"![Figure {figure}, {title}](report/{name}_steps.png)")
+        if every == 4 and agent_figure(out / f"{name}_checkpoint.png", f"Figure 11: {title}", by_reward,
+                                       "max_checkpoint", "max checkpoint crossed"):  # fmt: skip
+            parts.append(f"![Figure 11, {title}](report/{name}_checkpoint.png)")
+    return "\n\n".join(parts)
+
+
+def figure10(params: Params, root: Path, out: Path) -> str:
+    source = load(root / FIGURE10 / "source.json")
+    if source is None:
+        return (f"**Not run yet.** Figure 10 needs the agents trained with checkpoints every 8 frames: "
+                f"`{FIGURE10_COMMAND}`, then copy `reports/agents/` of that experiment to `{FIGURE10}/` with a "
+                "`source.json` saying which experiment it was.")  # fmt: skip
+    text = agents_section(params, out, lambda ds, r: root / FIGURE10 / ds / r, 8, "figure10")
+    said = f"`{source.get('experiment')}` (`{source.get('command')}`; {source.get('note', '')})"
+    return f"From experiment {said}.\n\n{text}"
+
+
+def evaluation(params: Params, root: Path) -> tuple[str, dict]:
+    rows, summary = [], {}
+    for ds_name in params.agent.datasets:
+        for reward in REWARDS:
+            m = load(DatasetPaths(ds_name, root).eval_reports(reward) / "metrics.json")
+            if m is None:
+                rows.append([ds_name, reward, "not run"] + [""] * 5)
+                continue
+            tr, ho, hs = (m[c]["deterministic"] for c in ("train", "heldout", "heldout_sequence"))
+            sampled = m["heldout"].get("sampled", {}).get("solved_fraction") or {}
+            summary.setdefault(ds_name, {})[reward] = ho["solved_fraction"]
+            rows.append([ds_name, REWARDS[reward][0], fmt(tr["mazes_solved"]), fmt(tr["max_checkpoint"]),
+                         fmt(tr["steps_ratio_to_expert"]), fmt(ho["solved_fraction"], True),
+                         f"{fmt(sampled.get('mean'), True)} ± {fmt(sampled.get('std'), True)}",
+                         fmt(hs["mazes_solved"])])  # fmt: skip
+    headers = ["dataset", "reward", "train: mazes solved", "max checkpoint", "steps / expert",
+               "held-out solved", "held-out solved, sampled", "held-out sequence: mazes"]  # fmt: skip
+    return table(headers, rows), summary
+
+
+def reading(t1: dict, t2: dict, params: Params, root: Path) -> str:
+    """A short reading of where we agree with the paper and why we differ, from the numbers."""
+    out = []
+    above = [n for n, v in t1.items() if v >= TABLE1.get((params.datasets[n].grid_size, params.datasets[n].mazes), 1)]
+    out.append(
+        f"- **Table 1.** Our TDC reaches the paper's accuracy on {len(above)} of {len(t1)} datasets"
+        f"{' (' + ', '.join(above) + ')' if above else ''}. Our test pairs come from mazes never trained on "
+        "(`pairs.split: maze`); the paper drew all pairs from one video. A pair straddling two mazes cannot be "
+        "told apart beyond what the oracle column shows (it is exact within a maze), so the cross-maze pairs cap "
+        "the total, most on 8×8, where more pairs straddle. The default budget is a fraction of the paper's "
+        f"{BUDGET['encoder_epochs']} epochs of {BUDGET['train_pairs']:,} pairs."
+    )
+    if t2:
+        near = [n for n, v in t2.items() if abs(v - TABLE2[params.datasets[n].grid_size]["rho_emb"]) < 0.05]
+        out.append(
+            f"- **Table 2.** ρ_emb is within 0.05 of the paper's on {len(near)} of {len(t2)} datasets. Euclidean "
+            "distance always satisfies the triangle inequality (k = 1); the cosine k is the paper's."
+        )
+    out.append(
+        "- **Agents.** The default budget is 1 M steps a run, the paper's 6 M; the paper-budget runs below show "
+        "how far more steps go. Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 "
+        'random steps first), so "steps per maze" has the expert\'s length as its floor, printed beside it.'
+    )
+    out.append(
+        "- **Held-out mazes** are the paper's proposed, untested generalisation: there the agent plays mazes of the "
+        "test split, conditioned on checkpoints it never saw. A policy that solves its training sequence but not "
+        "these has memorised the sequence rather than learnt to follow checkpoints."
+    )
+    return "\n".join(out)
+
+
+def run_report(params: Params, root: Path = Path("."), out_md: Path | None = None) -> dict:
+    """Write reports/report.md, its figures and reports/summary.json; returns the summary."""
+    root = Path(root)
+    out_md = out_md or root / "reports/report.md"
+    fig_dir = out_md.parent / "report"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    t1_text, t1 = table1(params, root)
+    t2_text, t2 = table2(params, root)
+    eval_text, heldout = evaluation(params, root)
+    default = agents_section(
+        params, fig_dir, lambda ds, r: DatasetPaths(ds, root).agent_reports(r), params.checkpoint_every, "agents"
+    )
+    budget_dir = root / EXPERIMENTS / "paper_budget"
+    paper_budget = (
+        agents_section(params, fig_dir, lambda ds, r: budget_dir / ds / r, 4, "paper_budget")
+        if budget_dir.exists() else "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"
+    )  # fmt: skip
+    a = params.agent
+    sections = [
+        "# Reproduction report\n\nWritten by the `report` stage from the pipeline's outputs; every number of ours "
+        "comes from this run's `params.yaml`, the paper's from `stages/paper.py`.",
+        "## Table 1: TDC test accuracy\n\n" + t1_text,
+        "The VAE, the baseline encoder (its embedding must place the agent for a checkpoint reward to work):\n\n"
+        + vae_table(params, root),
+        "## Figure 7: the 16×16 TDC's training curves\n\n" + figure7(params, root, fig_dir),
+        "## Table 2: embedding distance against temporal distance (test mazes)\n\n" + t2_text,
+        f"## Figures 8, 9 and 11: agents at the default budget\n\n{a.total_timesteps:,} steps a run, "
+        f"checkpoints every {params.checkpoint_every}, τ = {params.task.tau:g}, time limit {params.task.time_limit}."
+        "\n\n" + default,
+        "## Figure 10: 16×16, checkpoints every 8\n\n" + figure10(params, root, fig_dir),
+        f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\nCommitted runs in "
+        f"`{budget_dir.relative_to(root)}` (its README says how they were made).\n\n" + paper_budget,
+        "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
+        "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
+        + eval_text,
+        "## Reading\n\n" + reading(t1, t2, params, root),
+    ]
+    with atomic_path(out_md) as tmp:
+        tmp.write_text("\n\n".join(sections) + "\n")
+    summary = {"tdc_test_accuracy": t1, "rho_emb": t2, "agents": {}, "heldout_solved": heldout}
+    for ds_name, by_reward in agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), a.datasets).items():
+        for reward, (m, _) in by_reward.items():
+            if m is not None:
+                summary["agents"].setdefault(ds_name, {})[reward] = {
+                    "max_checkpoint": m["best"]["max_checkpoint"],
+                    "steps_per_maze": m["final"]["mean_steps_per_maze"],
+                }
+    write_json(out_md.parent / "summary.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--params", default="params.yaml")
+    args = parser.parse_args(argv)
+    summary = run_report(load_params(args.params))
+    print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()

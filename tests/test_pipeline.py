@@ -1,0 +1,97 @@
+"""The whole pipeline as its users run it, on tiny params, in a fresh git repository: `dvc repro`,
+a second `dvc repro` that runs nothing, `dvc exp run -S checkpoint_every=8` rerunning only what
+depends on it, `dvc metrics diff` showing the change, and `dvc push` / `dvc pull` through a local
+remote restoring a deleted output byte for byte. The slowest test (about a minute)."""
+
+import csv
+import io
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = {  # the names dvc.yaml's metrics and plots list, tiny
+    "maze8_1k": {"grid_size": 8, "mazes": 20, "min_rooms": 1, "max_rooms": 2, "seed": 1},
+    "maze8_10k": {"grid_size": 8, "mazes": 20, "min_rooms": 1, "max_rooms": 2, "seed": 2},
+    "maze16_1k": {"grid_size": 16, "mazes": 10, "min_rooms": 3, "max_rooms": 6, "seed": 3},
+    "maze16_10k": {"grid_size": 16, "mazes": 10, "min_rooms": 3, "max_rooms": 6, "seed": 4},
+}
+ENCODER = {"epochs": 1, "val_size": 200, "channels": 4, "threads": 1}
+
+
+def tiny_params() -> dict:
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["datasets"] = DATASETS
+    params["demos"]["image_mazes"] = 1
+    params["pairs"].update(sizes={"train": 2000, "val": 500, "test": 500}, shard_rows=1000)
+    params["tdc"].update(ENCODER, epoch_size=500, embedding_dim=8)
+    params["vae"].update(ENCODER, epoch_size=200, latent_dim=4, kl_warmup_epochs=0)
+    params["analysis"].update(mazes=2, triplets_per_maze=100, pairs=200, pca_mazes=1)
+    params["agent"].update(total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1, threads=1)
+    params["agent"]["policy"].update(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16])
+    params["evaluate"].update(seeds=1, train_mazes=3, heldout_mazes=2, gif_mazes=1, image_tile_px=4)
+    return params
+
+
+def sh(repo: Path, *args: str) -> str:
+    who = {f"GIT_{role}_{k}": v for role in ("AUTHOR", "COMMITTER") for k, v in (("NAME", "t"), ("EMAIL", "t@t"))}
+    env = {**os.environ, **who, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "NUMBA_CACHE_DIR": str(repo.parent / "numba"), "DVC_NO_ANALYTICS": "1"}  # fmt: skip
+    done = subprocess.run(args, cwd=repo, env=env, capture_output=True, text=True)
+    if done.returncode:
+        pytest.fail(f"{' '.join(args)} failed ({done.returncode}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+    return done.stdout + done.stderr
+
+
+def ran(output: str) -> list[str]:
+    return re.findall(r"Running stage '([^']+)'", output)
+
+
+def test_the_pipeline_as_its_users_run_it(tmp_path):
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    shutil.copytree(ROOT / "stages", repo / "stages", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("dvc.yaml", ".gitignore", ".dvcignore"):
+        shutil.copy(ROOT / name, repo / name)
+    (repo / "data").mkdir()
+    (repo / "reports/experiments").mkdir(parents=True)
+    (repo / "reports/experiments/README.md").write_text("Experiment results would go here.\n")
+    (repo / "params.yaml").write_text(yaml.safe_dump(tiny_params(), sort_keys=False))
+    sh(repo, "git", "init", "-q")
+    sh(repo, "dvc", "init", "-q")
+    sh(repo, "git", "add", "-A")
+    sh(repo, "git", "commit", "-qm", "tiny pipeline")
+
+    first = ran(sh(repo, "dvc", "repro"))
+    stages = {s.split("@")[0] for s in first}
+    assert stages == {"demos", "pairs", "tdc", "vae", "analysis", "agent", "evaluate", "report"}
+    assert len(first) == 4 * 5 + 2 * 3 * 2 + 1  # per dataset 5 stages, per agent run 2, the report
+    report = (repo / "reports/report.md").read_text()
+    assert "not built" not in report and "| 16×16 ×10 |" in report
+    assert ran(sh(repo, "dvc", "repro")) == []  # nothing changed, nothing runs
+    sh(repo, "git", "add", "-A")
+    sh(repo, "git", "commit", "-qm", "tiny results")
+
+    exp = ran(sh(repo, "dvc", "exp", "run", "-S", "checkpoint_every=8"))
+    assert {s.split("@")[0] for s in exp} == {"agent", "evaluate", "report"} and len(exp) == 13
+    diff = sh(repo, "dvc", "metrics", "diff")
+    assert re.search(r"reports/agents/maze16_10k/tdc/metrics\.json\s+checkpoint_every\s+4\s+8", diff), diff
+    shown = list(csv.DictReader(io.StringIO(sh(repo, "dvc", "exp", "show", "--csv"))))
+    assert {r["checkpoint_every"] for r in shown} == {"4", "8"}  # the baseline and the experiment
+    assert all(r["tdc_test_accuracy.maze16_10k"] for r in shown)  # summary.json's headline numbers
+
+    remote = tmp_path / "remote"
+    sh(repo, "dvc", "remote", "add", "-d", "local", str(remote))
+    sh(repo, "dvc", "push")
+    frames = repo / "data/demos/maze16_10k/frames.parquet"
+    before = frames.read_bytes()
+    shutil.rmtree(repo / ".dvc/cache")
+    frames.unlink()
+    sh(repo, "dvc", "pull")
+    assert frames.read_bytes() == before

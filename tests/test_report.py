@@ -1,0 +1,45 @@
+"""Stage `report` on its own: missing stage outputs are reported as missing, an experiment's copy fills
+Figure 10, and the paper's numbers are printed whatever we have. (tests/test_pipeline.py runs it on
+real stage outputs, inside `dvc repro`.)"""
+
+import json
+
+import numpy as np
+
+from stages.agent.train import agent_metrics, write_curves
+from stages.atomic import write_json
+from stages.paper import TABLE1
+from stages.params import load_params
+from stages.report import FIGURE10, run_report
+
+
+def test_with_nothing_built_every_section_says_so_and_prints_the_papers_numbers(tmp_path):
+    params = load_params("params.yaml")
+    summary = run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    assert summary == {"tdc_test_accuracy": {}, "rho_emb": {}, "agents": {}, "heldout_solved": {}}
+    assert json.loads((tmp_path / "reports/summary.json").read_text()) == summary
+    assert text.count("not built") >= 3 * len(params.datasets) and "not run" in text
+    assert "Figure 10" in text and "**Not run yet.**" in text
+    for accuracy in TABLE1.values():
+        assert f"{100 * accuracy:.1f} %" in text
+
+
+def test_figure_10_comes_from_the_experiments_committed_curves(tmp_path):
+    params = load_params("params.yaml")
+    dataset = params.datasets["maze16_10k"]
+    for k, reward in enumerate(("sparse", "vae", "tdc")):  # curves and metrics as the agent stage writes them
+        rows = [{"timesteps": 2048 * (i + 1), "episodes": 4 * i, "mean_steps_per_maze": 90.0 - 10 * i - k,
+                 "max_checkpoint": i + k, "mazes_solved": 0.5 * i, "episode_return": float(i),
+                 "steps_per_second": 1000.0} for i in range(5)]  # fmt: skip
+        out = tmp_path / FIGURE10 / "maze16_10k" / reward
+        out.mkdir(parents=True)
+        write_curves(out / "curves.tsv", rows)
+        write_json(out / "metrics.json", agent_metrics(rows, np.full(10, 40), dataset, reward, 8))
+    source = {"experiment": "exp-test", "command": "dvc exp run -S checkpoint_every=8", "note": "a copy"}
+    (tmp_path / FIGURE10 / "source.json").write_text(json.dumps(source))
+    run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    assert "From experiment `exp-test`" in text and "Not run yet" not in text
+    assert "| maze16_10k | TDC (ours) | 10,240 | 48 | 40 | ~40 | 6 (best 6) |" in text
+    assert (tmp_path / "reports/report/figure10_maze16_10k_steps.png").stat().st_size > 0
