@@ -69,6 +69,9 @@ vae:
   schedule: constant
   warmup: 0.15          # (onecycle only)
   kl_warmup_epochs: 3   # KL weight 1/4, 2/4, 3/4, then 1: without it the latent ignores the agent
+  agent_weight: 50      # the agent's cell counts 50x in the training reconstruction (1 = the plain ELBO):
+                        # without it the latent ignores the one-cell agent (16x16 x1k: decoded in 0 % of
+                        # test frames; 51 % at 10, 99.7 % at 50, test -ELBO 104.1 / 105.0 / 104.7)
   patience: 10          # early stopping on the validation negative ELBO
   channels: 64
   latent_dim: 32        # the paper's

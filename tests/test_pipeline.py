@@ -83,7 +83,7 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
     diff = sh(repo, "dvc", "metrics", "diff")
     assert re.search(r"reports/agents/maze16_10k/tdc/metrics\.json\s+checkpoint_every\s+4\s+8", diff), diff
     shown = list(csv.DictReader(io.StringIO(sh(repo, "dvc", "exp", "show", "--csv"))))
-    assert {r["checkpoint_every"] for r in shown} == {"4", "8"}  # the baseline and the experiment
+    assert {r["params.yaml:checkpoint_every"] for r in shown} == {"4", "8"}  # the baseline and the experiment
     assert all(r["tdc_test_accuracy.maze16_10k"] for r in shown)  # summary.json's headline numbers
 
     remote = tmp_path / "remote"
