@@ -130,6 +130,13 @@ def build_conditions(
     ], seen
 
 
+def heading(env: MazeSequenceEnv) -> np.ndarray:
+    """The checkpoint each sub-env heads to (its pointer), −1 where there is none (sparse, or all passed)."""
+    if not env._embedding:
+        return np.full(env.num_envs, -1)
+    return np.where(env.pointer < env.seq.num_checkpoints, env.pointer, -1)
+
+
 def play(cond: Condition, policy: Policy) -> list[Episode]:
     """Run every sub-env of `cond` to the end of its first episode, recording each frame."""
     envs, n = cond.envs, len(cond.seeds)
@@ -138,28 +145,27 @@ def play(cond: Condition, policy: Policy) -> list[Episode]:
     active = [np.ones(n, bool) for _ in envs]
     log: list[list[dict]] = [[] for _ in envs]  # per env, per step: arrays over its sub-envs
     steps: list[list[list[int]]] = [[[] for _ in range(n)] for _ in envs]
-    ends: list[dict[int, int]] = [{} for _ in envs]  # sub-env → step of its episode's end
+    ends: list[dict[int, tuple[int, dict]]] = [{} for _ in envs]  # sub-env → (steps, its last frame)
     while any(a.any() for a in active):
         batch = {k: np.concatenate([o[k] for o in obs]) for k in obs[0]}
         actions = policy(batch, np.concatenate([e.maze for e in envs]), np.concatenate(t)).reshape(len(envs), n)
         for e, env in enumerate(envs):
             if not active[e].any():
                 continue
-            maze, solved = env.maze.copy(), env.solved.copy()
-            heading = np.where(env.pointer < env.seq.num_checkpoints, env.pointer, -1) if env._embedding else None
+            maze, solved, toward = env.maze.copy(), env.solved.copy(), heading(env)
             new_obs, reward, terminated, truncated, info = env.step(actions[e])
             log[e].append({"obs": obs[e]["grid"], "maze": maze, "t": t[e], "action": actions[e], "reward": reward,
-                           "checkpoint": heading if heading is not None else np.full(n, -1)})  # fmt: skip
+                           "checkpoint": toward})  # fmt: skip
             for i in np.flatnonzero(active[e] & (env.solved > solved)):
                 steps[e][i].append(int(t[e][i]) + 1)
             t[e] = info["maze_steps"].astype(np.int64)
             ended = terminated | truncated
             if cond.maze_step_limit is not None:
                 ended |= t[e] >= cond.maze_step_limit
+            toward = heading(env)
             for i in np.flatnonzero(active[e] & ended):
                 last = {"obs": new_obs["grid"][i], "maze": env.maze[i], "t": t[e][i], "paid": env.last_paid[i],
-                        "checkpoint": env.pointer[i] if env._embedding and env.pointer[i] < env.seq.num_checkpoints
-                        else -1}  # fmt: skip
+                        "checkpoint": toward[i]}  # fmt: skip
                 ends[e][i] = (len(log[e]), last)
             active[e] &= ~ended
             obs[e] = new_obs
