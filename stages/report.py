@@ -219,10 +219,22 @@ def evaluation(params: Params, root: Path) -> tuple[str, dict]:
     return table(headers, rows), summary
 
 
-def reading(t1: dict, t2: dict, params: Params, root: Path) -> str:
+def agent_summary(runs: dict) -> dict:
+    """dataset → reward → the best max checkpoint and the final steps per solved maze."""
+    out = {}
+    for ds, by_reward in runs.items():
+        for r, (m, _) in by_reward.items():
+            if m is not None:
+                best, final = m["best"]["max_checkpoint"], m["final"]["mean_steps_per_maze"]
+                out.setdefault(ds, {})[r] = {"max_checkpoint": best, "steps_per_maze": final}
+    return out
+
+
+def reading(summary: dict, budget: dict, params: Params) -> str:
     """A short reading of where we agree with the paper and why we differ, from the numbers."""
-    out = []
-    above = [n for n, v in t1.items() if v >= TABLE1.get((params.datasets[n].grid_size, params.datasets[n].mazes), 1)]
+    t1, t2, out = summary["tdc_test_accuracy"], summary["rho_emb"], []
+    paper1 = {n: TABLE1.get((params.datasets[n].grid_size, params.datasets[n].mazes)) for n in t1}
+    above = [n for n, v in t1.items() if paper1[n] is not None and v >= paper1[n]]
     out.append(
         f"- **Table 1.** Our TDC reaches the paper's accuracy on {len(above)} of {len(t1)} datasets"
         f"{' (' + ', '.join(above) + ')' if above else ''}. Our test pairs come from mazes never trained on "
@@ -237,16 +249,34 @@ def reading(t1: dict, t2: dict, params: Params, root: Path) -> str:
             f"- **Table 2.** ρ_emb is within 0.05 of the paper's on {len(near)} of {len(t2)} datasets. Euclidean "
             "distance always satisfies the triangle inequality (k = 1); the cosine k is the paper's."
         )
+    for label, agents in (("default budget", summary["agents"]), ("paper's budget", budget)):
+        said = []
+        for ds, by in agents.items():
+            if "tdc" not in by or "vae" not in by:
+                continue
+            ours = {r: by[r]["max_checkpoint"] if by[r]["max_checkpoint"] is not None else -1 for r in ("tdc", "vae")}
+            theirs = {r: AGENTS.get((params.datasets[ds].grid_size, 4, r), {}).get("max_checkpoint") for r in ours}
+            ahead = "ahead of" if ours["tdc"] > ours["vae"] else "not ahead of"
+            said.append(f"{ds}: TDC to checkpoint {ours['tdc']}, {ahead} the VAE's {ours['vae']} "
+                        f"(the paper: {theirs['tdc']} and {theirs['vae']})")  # fmt: skip
+        if said:
+            out.append(f"- **Agents, {label}.** " + "; ".join(said) + ".")
     out.append(
-        "- **Agents.** The default budget is 1 M steps a run, the paper's 6 M; the paper-budget runs below show "
-        "how far more steps go. Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 "
-        'random steps first), so "steps per maze" has the expert\'s length as its floor, printed beside it.'
+        "- Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 random steps first), so "
+        '"steps per maze" has the expert\'s length as its floor, printed beside it, and a maze takes more '
+        "checkpoints than in the paper's video."
     )
-    out.append(
-        "- **Held-out mazes** are the paper's proposed, untested generalisation: there the agent plays mazes of the "
-        "test split, conditioned on checkpoints it never saw. A policy that solves its training sequence but not "
-        "these has memorised the sequence rather than learnt to follow checkpoints."
-    )
+    rates = [v for by in summary["heldout_solved"].values() for r, v in by.items() if r != "sparse"]
+    if rates:
+        verdict = (
+            "they have learnt their training sequence, not to follow checkpoints in general"
+            if max(rates) < 0.2 else "checkpoints of a maze never seen guide them, in part"
+        )  # fmt: skip
+        out.append(
+            "- **Held-out mazes** are the paper's proposed, untested generalisation: the agent plays test-split "
+            "mazes, conditioned on checkpoints it never saw. Our embedding agents solve at most "
+            f"{fmt(max(rates), True)} of them with deterministic actions: {verdict}."
+        )
     return "\n".join(out)
 
 
@@ -268,6 +298,9 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         if budget_dir.exists() else "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"
     )  # fmt: skip
     a = params.agent
+    datasets = [d for d in a.datasets if d in params.datasets]
+    runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
+    summary = {"tdc_test_accuracy": t1, "rho_emb": t2, "agents": agent_summary(runs), "heldout_solved": heldout}
     sections = [
         "# Reproduction report\n\nWritten by the `report` stage from the pipeline's outputs; every number of ours "
         "comes from this run's `params.yaml`, the paper's from `stages/paper.py`.",
@@ -285,18 +318,11 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,
-        "## Reading\n\n" + reading(t1, t2, params, root),
+        "## Reading\n\n"
+        + reading(summary, agent_summary(agent_runs(lambda ds, r: budget_dir / ds / r, datasets)), params),
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n\n".join(sections) + "\n")
-    summary = {"tdc_test_accuracy": t1, "rho_emb": t2, "agents": {}, "heldout_solved": heldout}
-    for ds_name, by_reward in agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), a.datasets).items():
-        for reward, (m, _) in by_reward.items():
-            if m is not None:
-                summary["agents"].setdefault(ds_name, {})[reward] = {
-                    "max_checkpoint": m["best"]["max_checkpoint"],
-                    "steps_per_maze": m["final"]["mean_steps_per_maze"],
-                }
     write_json(out_md.parent / "summary.json", summary)
     return summary
 
