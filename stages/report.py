@@ -170,9 +170,10 @@ def agent_table(params: Params, runs: dict, every: int) -> str:
     return table(headers, rows)
 
 
-def agents_section(params: Params, out: Path, folder_of, every: int, tag: str) -> str:
+def agents_section(params: Params, out: Path, folder_of, every: int, tag: str, grids=(8, 16)) -> str:
     """Figures 8, 9, 11 (and 10 for checkpoints every 8) and the table, for one set of runs."""
-    runs = agent_runs(folder_of, [d for d in params.agent.datasets if d in params.datasets])
+    datasets = [d for d in params.agent.datasets if d in params.datasets and params.datasets[d].grid_size in grids]
+    runs = agent_runs(folder_of, datasets)
     parts = [agent_table(params, runs, every)]
     for ds_name, by_reward in runs.items():
         size = params.datasets[ds_name].grid_size
@@ -194,7 +195,7 @@ def figure10(params: Params, root: Path, out: Path) -> str:
         return (f"**Not run yet.** Figure 10 needs the agents trained with checkpoints every 8 frames: "
                 f"`{FIGURE10_COMMAND}`, then copy `reports/agents/` of that experiment to `{FIGURE10}/` with a "
                 "`source.json` saying which experiment it was.")  # fmt: skip
-    text = agents_section(params, out, lambda ds, r: root / FIGURE10 / ds / r, 8, "figure10")
+    text = agents_section(params, out, lambda ds, r: root / FIGURE10 / ds / r, 8, "figure10", grids=(16,))
     said = f"`{source.get('experiment')}` (`{source.get('command')}`; {source.get('note', '')})"
     return f"From experiment {said}.\n\n{text}"
 
