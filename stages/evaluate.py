@@ -380,13 +380,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("reward", choices=REWARDS)
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--model", type=Path, help="another model.zip (default: the agent stage's)")
+    parser.add_argument("--encoder", type=Path, help="the encoder that model was trained with (default: the stage's)")
     parser.add_argument("--out", type=Path, help="write metrics.json, agent.gif and rollouts.mcap here instead")
     args = parser.parse_args(argv)
     params = load_params(args.params)
     paths = DatasetPaths(args.dataset)
     metrics = run_evaluate(
         args.dataset, params.dataset(args.dataset), args.reward, params.checkpoint_every, params.task,
-        params.pairs, params.evaluate, paths.demos, paths.encoder(args.reward) if args.reward != "sparse" else None,
+        params.pairs, params.evaluate, paths.demos,
+        args.encoder or (paths.encoder(args.reward) if args.reward != "sparse" else None),
         args.model or paths.agent_model(args.reward), args.out / "rollouts.mcap" if args.out else
         paths.rollouts(args.reward), args.out or paths.eval_reports(args.reward), progress=True,
     )  # fmt: skip
