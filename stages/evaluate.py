@@ -261,12 +261,12 @@ def heading_cells(cond: Condition, e: int, checkpoint: np.ndarray, maze_rows: np
 
 
 def pictures(obs: np.ndarray, cells: np.ndarray, tile_px: int) -> np.ndarray:
-    """RGB renders of the frames, the cell each heads to outlined in yellow."""
+    """RGB renders of the frames, the cell each heads to outlined in white (no minigrid object is white)."""
     img = render_frames(obs, tile_px)
     for f in np.flatnonzero(cells[:, 0] >= 0):
         x, y = cells[f] * tile_px
         box = img[f, y : y + tile_px, x : x + tile_px]
-        box[[0, -1], :], box[:, [0, -1]] = (255, 220, 0), (255, 220, 0)
+        box[[0, -1], :], box[:, [0, -1]] = 255, 255
     return img
 
 
@@ -295,7 +295,7 @@ def write_rollouts(path: Path, conditions: list[Condition], episodes: dict[str, 
 
 def write_gif(path: Path, conditions: list[Condition], episodes: dict[str, list[Episode]], params: EvaluateParams):
     """The deterministic agent's first `gif_mazes` training mazes, then its first `gif_mazes` held-out
-    mazes, at the video clock (100 ms a frame)."""
+    mazes, at the video clock (100 ms a frame), the checkpoint it heads to outlined."""
     from PIL import Image
 
     clips = []
