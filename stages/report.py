@@ -145,8 +145,9 @@ def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, la
         for reward, (name, color) in REWARDS.items()
         if (curves := runs[reward][1])
     ]
+    lines = [s for s in lines if s.points]
     if not lines:
-        return False
+        return False  # nothing to draw: no run has the figure (e.g. no maze solved)
     line_panels(path, title, [(label, lines)], "timesteps")
     return True
 
@@ -226,7 +227,8 @@ def agent_summary(runs: dict) -> dict:
     for ds, by_reward in runs.items():
         for r, (m, _) in by_reward.items():
             if m is not None:
-                best, final = m["best"]["max_checkpoint"], m["final"]["mean_steps_per_maze"]
+                best = m["best"]["max_checkpoint"] if r != "sparse" else None  # no checkpoint pays
+                final = m["final"]["mean_steps_per_maze"]
                 out.setdefault(ds, {})[r] = {"max_checkpoint": best, "steps_per_maze": final}
     return out
 
@@ -262,6 +264,12 @@ def reading(summary: dict, budget: dict, params: Params) -> str:
                         f"(the paper: {theirs['tdc']} and {theirs['vae']})")  # fmt: skip
         if said:
             out.append(f"- **Agents, {label}.** " + "; ".join(said) + ".")
+    out.append(
+        f"- With τ = {params.task.tau:g} a checkpoint pays only in its exact state under either encoder (unless an "
+        "encoder maps two states to one point), so the TDC and the VAE differ in what the policy's goal input "
+        "tells it, not in the reward: a VAE that places the agent (`vae.agent_weight`) is a far stronger "
+        "baseline than one whose latent ignores it."
+    )
     out.append(
         "- Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 random steps first), so "
         '"steps per maze" has the expert\'s length as its floor, printed beside it, and a maze takes more '
@@ -315,7 +323,8 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "\n\n" + default,
         "## Figure 10: 16×16, checkpoints every 8\n\n" + figure10(params, root, fig_dir),
         f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\nCommitted runs in "
-        f"`{budget_dir.relative_to(root)}` (its README says how they were made).\n\n" + paper_budget,
+        f"`{budget_dir.relative_to(root)}`, made with the encoders and policy network of their day, not necessarily "
+        "today's (its README says how they were made).\n\n" + paper_budget,
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,
