@@ -19,7 +19,7 @@ from stages.atomic import atomic_path, write_json
 from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
-from stages.plots import BLUE, GREEN, ORANGE, RED, Series, line_panels
+from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
 
 REWARDS = {"sparse": ("RL (sparse)", GREEN), "vae": ("VAE", ORANGE), "tdc": ("TDC (ours)", BLUE)}
 #: Where committed copies of experiment results live; each run folder as reports/agents/<ds>/<reward>.
@@ -95,20 +95,19 @@ def vae_table(params: Params, root: Path) -> str:
 
 
 def figure7(params: Params, root: Path, out: Path) -> str:
-    panels = {"accuracy": [], "loss": []}
-    colors = iter([BLUE, ORANGE, GREEN, RED])
+    """Accuracy and loss per epoch, train and val, of each 16×16 TDC: a panel per dataset and figure."""
+    panels = []
     for name, ds in params.datasets.items():
         rows = read_tsv(DatasetPaths(name, root).encoder_reports("tdc") / "curves.tsv")
         if ds.grid_size != 16 or not rows:
             continue
-        c_train, c_val = next(colors), next(colors)
-        for metric in panels:
-            for split, color in (("train", c_train), ("val", c_val)):
-                pts = [(r["epoch"], r[f"{split}_{'acc' if metric == 'accuracy' else 'loss'}"]) for r in rows]
-                panels[metric].append(Series(pts, color, label=f"{name} {split}"))
-    if not panels["accuracy"]:
+        for metric, col in (("accuracy", "acc"), ("loss", "loss")):
+            lines = [Series([(r["epoch"], r[f"{split}_{col}"]) for r in rows], color, label=split)
+                     for split, color in (("train", BLUE), ("val", ORANGE))]  # fmt: skip
+            panels.append((f"{name} {metric}", lines))
+    if not panels:
         return "_No 16×16 TDC was trained._"
-    line_panels(out / "figure7_tdc_training.png", "Figure 7: 16x16 TDC training", list(panels.items()), "epoch")
+    line_panels(out / "figure7_tdc_training.png", "Figure 7: 16x16 TDC training", panels, "epoch")
     return f"![Figure 7](report/figure7_tdc_training.png)\n\nThe paper: {FIGURE7}."
 
 
