@@ -1,0 +1,81 @@
+"""The task's numba kernel against the plain reference (tests/task_reference.py), step for step:
+rewards, ends, observations, goal embeddings and infos over random mazes, actions, tau, time limits,
+checkpoint spacings and both rewards."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from task_reference import ReferenceTask
+from tiny import write_demos
+
+from stages.expert import MazeSolver
+from stages.params import DatasetParams
+from stages.records import read_mazes
+from stages.task import MazeSequence, MazeSequenceEnv
+
+
+def exact(frames):
+    """The frame's codes as a float vector: distances are exact whatever the batch (so no float
+    rounding decides a pay test), and states a few cells apart lie a few units apart."""
+    return frames.reshape(len(frames), -1).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def worlds(tmp_path_factory):
+    root = tmp_path_factory.mktemp("reference")
+    out = {}
+    for size, ds in {
+        8: DatasetParams(grid_size=8, mazes=5, min_rooms=1, max_rooms=2, seed=21),
+        16: DatasetParams(grid_size=16, mazes=3, min_rooms=3, max_rooms=6, seed=22),
+    }.items():
+        demos = write_demos(root, str(size), ds)
+        out[size] = (demos, read_mazes(demos / "mazes.parquet"))
+    return out
+
+
+def expert_action(ref: ReferenceTask, rng) -> int:
+    """The BFS expert's first action from the reference's current state (makes goals and checkpoints frequent)."""
+    base = ref.env.unwrapped
+    layout = base.layout
+    mask = sum(1 << k for k, (x, y) in enumerate(layout.doors.tolist()) if base.grid.get(x, y).is_open)
+    return MazeSolver(layout).plan(rng, tuple(base.agent_pos), base.agent_dir, mask)[0]
+
+
+def same(kernel, ref, where):
+    k_obs, k_reward, k_term, k_trunc, k_info = kernel
+    r_obs, r_reward, r_term, r_trunc, r_info = ref
+    np.testing.assert_array_equal(k_obs["grid"][0], r_obs["grid"], err_msg=f"{where}: grid")
+    if "goal" in r_obs:
+        np.testing.assert_array_equal(k_obs["goal"][0], r_obs["goal"], err_msg=f"{where}: goal embedding")
+    assert (float(k_reward[0]), bool(k_term[0]), bool(k_trunc[0])) == (r_reward, r_term, r_trunc), where
+    for key, value in r_info.items():
+        assert k_info[f"_{key}"][0], f"{where}: info {key} missing"
+        np.testing.assert_equal(k_info[key][0], value, err_msg=f"{where}: info {key}")
+    extra = {k for k in k_info if not k.startswith("_") and k_info[f"_{k}"][0]} - set(r_info)
+    assert not extra, f"{where}: kernel infos {extra} the reference has not"
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    size=st.sampled_from([8, 16]),
+    reward=st.sampled_from(["embedding", "sparse"]),
+    every=st.sampled_from([1, 3, 4]),
+    tau=st.sampled_from([1e-6, 3.5, 9.5, 12.5, 14.5, 30.0]),
+    time_limit=st.sampled_from([2, 6, 40]),
+    goal_reward=st.sampled_from([0.0, 0.5]),
+    guide=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**16),
+)
+def test_the_kernel_follows_the_reference(worlds, size, reward, every, tau, time_limit, goal_reward, guide, seed):
+    demos, mazes = worlds[size]
+    seq = MazeSequence.from_demos(demos, size, every)
+    encoder = exact if reward == "embedding" else None
+    env = MazeSequenceEnv(seq, 1, reward, encoder, tau, time_limit, goal_reward)
+    ref = ReferenceTask(seq, mazes, reward, exact, tau, time_limit, goal_reward)
+    (obs, info), (r_obs, r_info) = env.reset(), ref.reset()
+    same((obs, np.zeros(1), np.zeros(1, bool), np.zeros(1, bool), info), (r_obs, 0.0, False, False, r_info), "reset")
+    rng = np.random.default_rng(seed)
+    for t in range(250):
+        action = expert_action(ref, rng) if rng.random() < guide and not ref.ended else int(rng.integers(7))
+        same(env.step(np.array([action])), ref.step(action), f"step {t} (action {action})")
