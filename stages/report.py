@@ -26,6 +26,11 @@ REWARDS = {"sparse": ("RL (sparse)", GREEN), "vae": ("VAE", ORANGE), "tdc": ("TD
 EXPERIMENTS = Path("reports/experiments")
 FIGURE10 = EXPERIMENTS / "checkpoint_every_8"
 FIGURE10_COMMAND = "dvc exp run -S checkpoint_every=8"
+#: Committed paper-budget agent runs (folders of EXPERIMENTS) and what they were made with.
+PAPER_BUDGET_RUNS = {
+    "paper_budget": "the encoders and policy network of their day (the TDC at a constant 1e-4, the plain-ELBO VAE)",
+    "paper_budget_today": "today's default encoders and policy network",
+}
 
 
 def load(path: Path) -> dict | None:
@@ -232,8 +237,9 @@ def agent_summary(runs: dict) -> dict:
     return out
 
 
-def reading(summary: dict, budget: dict, params: Params) -> str:
-    """A short reading of where we agree with the paper and why we differ, from the numbers."""
+def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
+    """A short reading of where we agree with the paper and why we differ, from the numbers (`budget`:
+    the paper-budget runs' agent summaries, by what they were made with)."""
     t1, t2, out = summary["tdc_test_accuracy"], summary["rho_emb"], []
     paper1 = {n: TABLE1.get((params.datasets[n].grid_size, params.datasets[n].mazes)) for n in t1}
     above = [n for n, v in t1.items() if paper1[n] is not None and v >= paper1[n]]
@@ -251,7 +257,7 @@ def reading(summary: dict, budget: dict, params: Params) -> str:
             f"- **Table 2.** ρ_emb is within 0.05 of the paper's on {len(near)} of {len(t2)} datasets. Euclidean "
             "distance always satisfies the triangle inequality (k = 1); the cosine k is the paper's."
         )
-    for label, agents in (("default budget", summary["agents"]), ("paper's budget", budget)):
+    for label, agents in {"default budget": summary["agents"], **budget}.items():
         said = []
         for ds, by in agents.items():
             if "tdc" not in by or "vae" not in by:
@@ -300,11 +306,15 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
     default = agents_section(
         params, fig_dir, lambda ds, r: DatasetPaths(ds, root).agent_reports(r), params.checkpoint_every, "agents"
     )
-    budget_dir = root / EXPERIMENTS / "paper_budget"
-    paper_budget = (
-        agents_section(params, fig_dir, lambda ds, r: budget_dir / ds / r, 4, "paper_budget")
-        if budget_dir.exists() else "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"
-    )  # fmt: skip
+    budget_text, budget_runs = [], {}
+    for folder, made in PAPER_BUDGET_RUNS.items():
+        where = root / EXPERIMENTS / folder
+        if not where.exists():
+            continue
+        runs_of = lambda ds, r, where=where: where / ds / r  # noqa: E731
+        budget_text.append(f"Committed runs in `{where.relative_to(root)}`, made with {made} (its README says "
+                           "how).\n\n" + agents_section(params, fig_dir, runs_of, 4, folder))  # fmt: skip
+        budget_runs[f"paper's budget, {made}"] = runs_of
     a = params.agent
     datasets = [d for d in a.datasets if d in params.datasets]
     runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
@@ -321,14 +331,13 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         f"checkpoints every {params.checkpoint_every}, τ = {params.task.tau:g}, time limit {params.task.time_limit}."
         "\n\n" + default,
         "## Figure 10: 16×16, checkpoints every 8\n\n" + figure10(params, root, fig_dir),
-        f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\nCommitted runs in "
-        f"`{budget_dir.relative_to(root)}`, made with the encoders and policy network of their day, not necessarily "
-        "today's (its README says how they were made).\n\n" + paper_budget,
+        f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\n"
+        + ("\n\n".join(budget_text) or "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"),
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,
         "## Reading\n\n"
-        + reading(summary, agent_summary(agent_runs(lambda ds, r: budget_dir / ds / r, datasets)), params),
+        + reading(summary, {k: agent_summary(agent_runs(f, datasets)) for k, f in budget_runs.items()}, params),
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n\n".join(sections) + "\n")
