@@ -39,7 +39,7 @@ from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams
 from stages.paths import DatasetPaths
 from stages.records import ROLLOUT, Frames, read_frames, read_mazes, select_mazes, split_ranges, write_mcap
 from stages.task import MazeSequence, MazeSequenceEnv
-from stages.world.maze import OBJ_AGENT
+from stages.world.maze import read_pose
 from stages.world.render import png, render_frames
 
 
@@ -253,9 +253,9 @@ def heading_cells(cond: Condition, e: int, checkpoint: np.ndarray, maze_rows: np
     seq = cond.envs[e].seq
     if seq.num_checkpoints == 0:
         return np.full((len(checkpoint), 2), -1)
-    flat = (seq.checkpoint_obs[..., 0] == OBJ_AGENT).reshape(seq.num_checkpoints, -1).argmax(1)
-    cells = np.stack([flat // seq.size, flat % seq.size], axis=1)
-    out = cells[np.maximum(checkpoint, 0)]
+    m = seq.checkpoint_maze
+    x, y, _, _ = read_pose(seq.checkpoint_obs, seq.door_pos[m], seq.num_doors[m])
+    out = np.stack([x, y], axis=1)[np.maximum(checkpoint, 0)]
     out[(checkpoint < 0) | (seq.checkpoint_maze[np.maximum(checkpoint, 0)] != maze_rows)] = -1
     return out
 
@@ -270,9 +270,19 @@ def pictures(obs: np.ndarray, cells: np.ndarray, tile_px: int) -> np.ndarray:
     return img
 
 
-def write_rollouts(path: Path, conditions: list[Condition], episodes: dict[str, list[Episode]], tile_px: int) -> int:
-    """Every episode into one MCAP file, one after another; PNG images of the deterministic ones.
-    Returns the frame count."""
+def render_deterministic(conditions: list[Condition], episodes: dict[str, list[Episode]], tile_px: int) -> dict:
+    """(condition, env) → RGB pictures of its deterministic episode's frames (`pictures`), rendered once
+    for both the MCAP images and the GIF."""
+    return {
+        (cond.name, ep.env): pictures(ep.frames["obs"], heading_cells(cond, ep.env, ep.frames["checkpoint"],
+                                                                      ep.frames["seq_maze"]), tile_px)
+        for cond in conditions for ep in episodes[cond.name] if ep.seed < 0
+    }  # fmt: skip
+
+
+def write_rollouts(path: Path, conditions: list[Condition], episodes: dict[str, list[Episode]], rendered: dict) -> int:
+    """Every episode into one MCAP file, one after another; PNG images of the deterministic ones
+    (`rendered`). Returns the frame count."""
     parts, images, offset, number = [], {}, 0, 0
     for cond in conditions:
         for ep in episodes[cond.name]:
@@ -281,7 +291,7 @@ def write_rollouts(path: Path, conditions: list[Condition], episodes: dict[str, 
             parts.append({**f, "condition": np.full(n, cond.name, object), "seed": np.full(n, ep.seed),
                           "episode": np.full(n, number)})  # fmt: skip
             if ep.seed < 0:
-                rgb = pictures(f["obs"], heading_cells(cond, ep.env, f["checkpoint"], f["seq_maze"]), tile_px)
+                rgb = rendered[cond.name, ep.env]
                 images.update({offset + k: png(rgb[k]) for k in range(n)})
             offset, number = offset + n, number + 1
     cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
@@ -293,9 +303,9 @@ def write_rollouts(path: Path, conditions: list[Condition], episodes: dict[str, 
     return offset
 
 
-def write_gif(path: Path, conditions: list[Condition], episodes: dict[str, list[Episode]], params: EvaluateParams):
-    """The deterministic agent's first `gif_mazes` training mazes, then its first `gif_mazes` held-out
-    mazes, at the video clock (100 ms a frame), the checkpoint it heads to outlined."""
+def write_gif(path: Path, conditions: list[Condition], episodes: dict[str, list[Episode]], rendered: dict, mazes: int):
+    """The deterministic agent's first `mazes` training mazes, then its first `mazes` held-out mazes, at
+    the video clock (100 ms a frame), the checkpoint it heads to outlined (`rendered`)."""
     from PIL import Image
 
     clips = []
@@ -304,10 +314,9 @@ def write_gif(path: Path, conditions: list[Condition], episodes: dict[str, list[
             if ep.seed >= 0:
                 continue
             seq_maze = ep.frames["seq_maze"]
-            keep = (seq_maze if cond.name == "train" else np.full(len(seq_maze), ep.env)) < params.gif_mazes
+            keep = (seq_maze if cond.name == "train" else np.full(len(seq_maze), ep.env)) < mazes
             if keep.any():
-                cells = heading_cells(cond, ep.env, ep.frames["checkpoint"][keep], seq_maze[keep])
-                clips.append(pictures(ep.frames["obs"][keep], cells, params.image_tile_px))
+                clips.append(rendered[cond.name, ep.env][keep])
     if not clips:
         return
     frames = [Image.fromarray(f) for f in np.concatenate(clips)]
@@ -351,10 +360,11 @@ def run_evaluate(
     conditions, seen = build_conditions(dataset, reward, checkpoint_every, task, pairs, params, demos_dir, encoder_path)
     episodes = evaluate_agent(conditions, lambda c: ppo_policy(model, c), progress)
     play_seconds = time.perf_counter() - t0
-    frames = write_rollouts(Path(rollouts_path), conditions, episodes, params.image_tile_px)
+    rendered = render_deterministic(conditions, episodes, params.image_tile_px)
+    frames = write_rollouts(Path(rollouts_path), conditions, episodes, rendered)
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
-    write_gif(report_dir / "agent.gif", conditions, episodes, params)
+    write_gif(report_dir / "agent.gif", conditions, episodes, rendered, params.gif_mazes)
     metrics = {
         "dataset": dataset_name,
         "reward": reward,

@@ -175,10 +175,13 @@ def agent_table(params: Params, runs: dict, every: int) -> str:
     return table(headers, rows)
 
 
-def agents_section(params: Params, out: Path, folder_of, every: int, tag: str, grids=(8, 16)) -> str:
-    """Figures 8, 9, 11 (and 10 for checkpoints every 8) and the table, for one set of runs."""
-    datasets = [d for d in params.agent.datasets if d in params.datasets and params.datasets[d].grid_size in grids]
-    runs = agent_runs(folder_of, datasets)
+def agent_datasets(params: Params, grids=(8, 16)) -> list[str]:
+    """The datasets the agent stages train on, of these grid sizes."""
+    return [d for d in params.agent.datasets if d in params.datasets and params.datasets[d].grid_size in grids]
+
+
+def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) -> str:
+    """Figures 8, 9, 11 (and 10 for checkpoints every 8) and the table, for one set of runs (`agent_runs`)."""
     parts = [agent_table(params, runs, every)]
     for ds_name, by_reward in runs.items():
         size = params.datasets[ds_name].grid_size
@@ -200,7 +203,8 @@ def figure10(params: Params, root: Path, out: Path) -> str:
         return (f"**Not run yet.** Figure 10 needs the agents trained with checkpoints every 8 frames: "
                 f"`{FIGURE10_COMMAND}`, then copy `reports/agents/` of that experiment to `{FIGURE10}/` with a "
                 "`source.json` saying which experiment it was.")  # fmt: skip
-    text = agents_section(params, out, lambda ds, r: root / FIGURE10 / ds / r, 8, "figure10", grids=(16,))
+    runs = agent_runs(lambda ds, r: root / FIGURE10 / ds / r, agent_datasets(params, grids=(16,)))
+    text = agents_section(params, out, runs, 8, "figure10")
     said = f"`{source.get('experiment')}` (`{source.get('command')}`; {source.get('note', '')})"
     return f"From experiment {said}.\n\n{text}"
 
@@ -303,21 +307,19 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
     t1_text, t1 = table1(params, root)
     t2_text, t2 = table2(params, root)
     eval_text, heldout = evaluation(params, root)
-    default = agents_section(
-        params, fig_dir, lambda ds, r: DatasetPaths(ds, root).agent_reports(r), params.checkpoint_every, "agents"
-    )
-    budget_text, budget_runs = [], {}
+    datasets = agent_datasets(params)
+    runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
+    default = agents_section(params, fig_dir, runs, params.checkpoint_every, "agents")
+    budget_text, budget_summaries = [], {}
     for folder, made in PAPER_BUDGET_RUNS.items():
         where = root / EXPERIMENTS / folder
         if not where.exists():
             continue
-        runs_of = lambda ds, r, where=where: where / ds / r  # noqa: E731
+        budget = agent_runs(lambda ds, r, where=where: where / ds / r, datasets)
         budget_text.append(f"Committed runs in `{where.relative_to(root)}`, made with {made} (its README says "
-                           "how).\n\n" + agents_section(params, fig_dir, runs_of, 4, folder))  # fmt: skip
-        budget_runs[f"paper's budget, {made}"] = runs_of
+                           "how).\n\n" + agents_section(params, fig_dir, budget, 4, folder))  # fmt: skip
+        budget_summaries[f"paper's budget, {made}"] = agent_summary(budget)
     a = params.agent
-    datasets = [d for d in a.datasets if d in params.datasets]
-    runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
     summary = {"tdc_test_accuracy": t1, "rho_emb": t2, "agents": agent_summary(runs), "heldout_solved": heldout}
     sections = [
         "# Reproduction report\n\nWritten by the `report` stage from the pipeline's outputs; every number of ours "
@@ -336,8 +338,7 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,
-        "## Reading\n\n"
-        + reading(summary, {k: agent_summary(agent_runs(f, datasets)) for k, f in budget_runs.items()}, params),
+        "## Reading\n\n" + reading(summary, budget_summaries, params),
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n\n".join(sections) + "\n")
