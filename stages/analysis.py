@@ -28,7 +28,6 @@ its start to red at its goal).
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -214,7 +213,7 @@ def run_analysis(
         if split == "test":
             plots = (emb, a_in, b_in, mazes[: params.pca_mazes])
     metrics["paper_table2"] = paper.TABLE2[dataset.grid_size]
-    metrics["params"] = asdict(params)
+    metrics["params"] = params.model_dump()
 
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +157,8 @@ def run_tdc(
             **runtime.describe(),
         },
     }
-    info = {"dataset": asdict(dataset), "params": asdict(params), "buckets": buckets, "best_epoch": state.best_epoch}
+    info = {"dataset": dataset.model_dump(), "params": params.model_dump()}
+    info |= {"buckets": buckets, "best_epoch": state.best_epoch}
     save_encoder(out_path, model, cfg, info)
     report_dir.mkdir(parents=True, exist_ok=True)
     write_curves(report_dir / "curves.tsv", state.history)

@@ -17,7 +17,6 @@ An interrupted run resumes from `data/encoders/<dataset>/.vae.ckpt`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -189,15 +188,19 @@ def run_vae(
             "decoder: Linear to C/2 x W x W, two conv-BN-ReLU blocks, 1x1 conv (networks.VAE explains why)",
             f"Adam lr {params.lr} (the paper gives the TDC's, 1e-4, not the VAE's)",
             f"KL weight warmed up over {params.kl_warmup_epochs} epochs; scores are the true ELBO",
-        ] + ([f"the agent's cell weighs {params.agent_weight:g}x in the training reconstruction (not the ELBO)"]
-             if params.agent_weight != 1.0 else []),  # fmt: skip
+        ]
+        + (
+            [f"the agent's cell weighs {params.agent_weight:g}x in the training reconstruction (not the ELBO)"]
+            if params.agent_weight != 1.0
+            else []
+        ),  # fmt: skip
         "timing": {
             "train_seconds": round(state.seconds, 1),
             "frames_per_second": round(state.samples / max(state.seconds, 1e-9), 1),
             **runtime.describe(),
         },
     }
-    info = {"dataset": asdict(dataset), "params": asdict(params), "best_epoch": state.best_epoch}
+    info = {"dataset": dataset.model_dump(), "params": params.model_dump(), "best_epoch": state.best_epoch}
     save_encoder(out_path, model, cfg, info)
     report_dir.mkdir(parents=True, exist_ok=True)
     write_curves(report_dir / "curves.tsv", state.history)

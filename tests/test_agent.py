@@ -3,7 +3,6 @@
 import copy
 import json
 import zipfile
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -93,7 +92,7 @@ def test_the_extractor_in_bf16_is_the_fp32_one_rounded(net):
 def logged_row(env, actions):
     """Play `actions` (one row per step) through the stage's TrainingLog; the row it logs for that rollout."""
     log = TrainingLog([], 10**6, 10**9, lambda: None, progress=False)
-    log.init_callback(make_ppo(env, replace(TINY, n_envs=env.num_envs)))
+    log.init_callback(make_ppo(env, TINY.model_copy(update=dict(n_envs=env.num_envs))))
     log.on_training_start({}, {})
     log.on_rollout_start()
     env.reset()
@@ -169,7 +168,7 @@ def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatc
     with pytest.raises(KeyboardInterrupt):
         train(world, tmp_path / "a", "sparse")
     monkeypatch.undo()
-    other = replace(TINY, seed=1)
+    other = TINY.model_copy(update=dict(seed=1))
     train(world, tmp_path / "a", "sparse", params=other)  # the checkpoint is seed 0's: start afresh
     train(world, tmp_path / "b", "sparse", params=other)
     assert curves(tmp_path / "a/sparse") == curves(tmp_path / "b/sparse")
@@ -178,7 +177,7 @@ def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatc
 def test_same_params_give_the_same_curves_and_model(world, tmp_path):
     runs = []
     for k in range(2):
-        train(world, tmp_path / str(k), "tdc", params=replace(TINY, total_timesteps=128))
+        train(world, tmp_path / str(k), "tdc", params=TINY.model_copy(update=dict(total_timesteps=128)))
         out = tmp_path / str(k) / "tdc"
         runs.append((curves(out), (out / "model.zip").read_bytes()))
     assert runs[0][0] == runs[1][0]  # every column but steps_per_second
@@ -197,9 +196,9 @@ def test_bad_agent_params_fail_at_load_naming_the_key():
     assert parse_params(good).agent.batch_size == 512
     for change, message in [
         ({"n_minibatches": 3}, r"agent\.n_minibatches = 3: must divide n_envs × n_steps = 2048"),
-        ({"clip_range": -0.1}, r"agent\.clip_range = -0\.1: must be in"),
+        ({"clip_range": -0.1}, r"agent\.clip_range = -0\.1: must be greater than or equal to 0"),
         ({"datasets": ["maze16"]}, r"agent\.datasets: \['maze16'\] not in datasets"),
-        ({"policy": {"net": "mlp"}}, r"agent\.policy\.net = 'mlp': must be one of \['patch', 'conv'\]"),
+        ({"policy": {"net": "mlp"}}, r"agent\.policy\.net = 'mlp': must be 'patch' or 'conv'"),
         ({"lr": 1e-3}, r"agent: unknown key\(s\) \['lr'\]"),
     ]:
         raw = copy.deepcopy(good)

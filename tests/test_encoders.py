@@ -1,6 +1,5 @@
 """The encoders on tiny params: networks, training, encoder files, the tdc and vae stages, bad input."""
 
-import dataclasses
 import os
 
 import numpy as np
@@ -195,7 +194,7 @@ def test_save_load_identical_embeddings(tmp_path):
 def test_same_seed_same_weights_and_resume(videos, tmp_path):
     _, a = tdc(videos, tmp_path / "a")
     _, b = tdc(videos, tmp_path / "b")
-    _, c = tdc(videos, tmp_path / "c", params=dataclasses.replace(TDC, seed=1))
+    _, c = tdc(videos, tmp_path / "c", params=TDC.model_copy(update=dict(seed=1)))
     sa, sb, sc = (load_file(p) for p in (a, b, c))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert not all(torch.equal(sa[k], sc[k]) for k in sa)
@@ -250,9 +249,9 @@ def test_an_encoder_file_is_the_same_bytes_in_any_process(tmp_path):
 
 
 def test_learning_rate_schedules():
-    const = dataclasses.replace(TDC, lr=3e-4)
+    const = TDC.model_copy(update=dict(lr=3e-4))
     assert {learning_rate(const, s, 100) for s in range(100)} == {3e-4}
-    one = dataclasses.replace(TDC, lr=1e-3, schedule="onecycle", warmup=0.2)
+    one = TDC.model_copy(update=dict(lr=1e-3, schedule="onecycle", warmup=0.2))
     rates = [learning_rate(one, s, 1000) for s in range(1000)]
     assert rates[0] == pytest.approx(1e-3 / 25) and rates[200] == pytest.approx(1e-3) and max(rates) <= 1e-3
     assert all(a < b for a, b in zip(rates[:200], rates[1:201]))  # warm-up: rising
@@ -267,7 +266,7 @@ def test_kl_warmup():
 
 def test_vae_resume_matches(videos, tmp_path):
     ds, frames, pairs, _ = videos[8]
-    params = dataclasses.replace(VAE, epoch_size=200)
+    params = VAE.model_copy(update=dict(epoch_size=200))
     run_vae(ds, params, frames, pairs, tmp_path / "a.pt", tmp_path / "ra")
 
     def stop(epoch, row):
@@ -283,7 +282,7 @@ def test_vae_resume_matches(videos, tmp_path):
 
 
 def test_encoder_for_another_grid_size(videos, tmp_path):
-    _, out = tdc(videos, tmp_path, params=dataclasses.replace(TDC, epochs=1))
+    _, out = tdc(videos, tmp_path, params=TDC.model_copy(update=dict(epochs=1)))
     with pytest.raises(EncoderFileError, match=rf"{out}: encoder for 8x8 grids.*\(3, 16, 16, 3\)"):
         embed(out, random_obs(3, 16))
     bad = random_obs(2, 8)
@@ -293,7 +292,7 @@ def test_encoder_for_another_grid_size(videos, tmp_path):
 
 
 def test_corrupt_or_truncated_encoder_file(videos, tmp_path):
-    _, out = tdc(videos, tmp_path, params=dataclasses.replace(TDC, epochs=1))
+    _, out = tdc(videos, tmp_path, params=TDC.model_copy(update=dict(epochs=1)))
     data = out.read_bytes()
     truncated, garbage, other = tmp_path / "truncated.pt", tmp_path / "garbage.pt", tmp_path / "other.pt"
     truncated.write_bytes(data[: len(data) // 2])
@@ -347,7 +346,7 @@ def test_frames_of_another_grid_size(videos, tmp_path):
 def test_runtime_plain_and_auto():
     plain = resolve_runtime(TDC, 8, plain=True)
     assert not plain.bf16 and not plain.fast_embedding and plain.device.type in ("cpu", "cuda")
-    assert resolve_runtime(dataclasses.replace(TDC, precision="fp32"), 8).bf16 is False
+    assert resolve_runtime(TDC.model_copy(update=dict(precision="fp32")), 8).bf16 is False
 
 
 def test_cpu_threads():
@@ -370,9 +369,9 @@ def test_val_size_keeps_the_first_val_pairs(videos):
     "raw, message",
     [
         ({"channels": 7}, r"tdc\.channels = 7: must be even"),
-        ({"downsample": "avg"}, r"tdc\.downsample = 'avg': must be one of \['maxpool', 'stride'\]"),
-        ({"device": "tpu"}, r"tdc\.device = 'tpu': must be one of"),
-        ({"lr": 0}, r"tdc\.lr = 0\.0: must be in"),
+        ({"downsample": "avg"}, r"tdc\.downsample = 'avg': must be 'maxpool' or 'stride'"),
+        ({"device": "tpu"}, r"tdc\.device = 'tpu': must be 'auto', 'cpu' or 'cuda'"),
+        ({"lr": 0}, r"tdc\.lr = 0: must be greater than or equal to 0\.0000001"),
         ({"embeding_dim": 8}, r"tdc: unknown key\(s\) \['embeding_dim'\]"),
     ],
 )

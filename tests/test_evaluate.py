@@ -2,7 +2,6 @@
 the rollout MCAP read back two ways, same params → same bytes, and models that do not fit."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -148,7 +147,9 @@ def test_same_params_give_the_same_bytes(world, tmp_path):
 def test_a_model_of_another_grid_reward_or_spacing_fails_naming_the_file(world, tmp_path):
     _, _, models = world
     with pytest.raises(AgentModelError, match=r"model.zip: a model trained with grid_size 8 \(expected 16\)"):
-        evaluate(world, tmp_path, "tdc", dataset=replace(DATASET, grid_size=16, min_rooms=3, max_rooms=6))
+        evaluate(
+            world, tmp_path, "tdc", dataset=DATASET.model_copy(update=dict(grid_size=16, min_rooms=3, max_rooms=6))
+        )
     with pytest.raises(AgentModelError, match=r"reward 'sparse' \(expected 'tdc'\)"):
         evaluate(world, tmp_path, "tdc", model_path=models["sparse"])
     with pytest.raises(AgentModelError, match=r"checkpoint_every 4 \(expected 8\)"):

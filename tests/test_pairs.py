@@ -1,7 +1,5 @@
 """The pairs stage on tiny params, and the oracle against an independent search."""
 
-import dataclasses
-
 import gymnasium
 import numpy as np
 import pytest
@@ -10,7 +8,7 @@ from minigrid_search import shortest_path
 from stages.demos import run_demos
 from stages.expert.oracle import PairOracle, within_maze_distance
 from stages.pairs import run_pairs
-from stages.params import DemosParams, PairsParams, ParamsError, SplitFractions, SplitSizes
+from stages.params import DemosParams, PairsParams, ParamsError, SplitSizes
 from stages.records import SPLITS, read_frames, read_mazes, read_pairs
 
 TINY = PairsParams(sizes=SplitSizes(train=3000, val=1000, test=1000), shard_rows=1000, seed=3)
@@ -26,7 +24,7 @@ def demos_dir(tmp_path_factory):
     for name, ds, demos in [
         ("d16", DatasetParams(grid_size=16, mazes=30, min_rooms=3, max_rooms=6, seed=5), DemosParams(image_mazes=0)),
         ("d8", DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=6), DemosParams(image_mazes=0)),
-        ("d8p", DatasetParams(grid_size=8, mazes=8, min_rooms=1, max_rooms=2, seed=7), DemosParams(6, 0)),
+        ("d8p", DatasetParams(grid_size=8, mazes=8, min_rooms=1, max_rooms=2, seed=7), DemosParams(random_prefix=6, image_mazes=0)),
     ]:
         run_demos(ds, demos, root / name, root / f"{name}.json")
         made[name] = (ds, root / name)
@@ -40,7 +38,7 @@ def run(demos_dir, tmp_path, name="d16", pairs=TINY, out="pairs"):
 
 @pytest.mark.parametrize("split", ["maze", "video"])
 def test_pairs_sizes_labels_and_splits(demos_dir, tmp_path, split):
-    pairs = dataclasses.replace(TINY, split=split)
+    pairs = TINY.model_copy(update=dict(split=split))
     report = run(demos_dir, tmp_path, pairs=pairs)
     frames = read_frames(demos_dir["d16"][1] / "frames.parquet")
     mazes_of = {}
@@ -69,7 +67,7 @@ def test_pairs_sizes_labels_and_splits(demos_dir, tmp_path, split):
 
 def test_no_cross_maze_pairs_when_disabled(demos_dir, tmp_path):
     # Buckets up to 4: a 3-maze split of 8×8 mazes may hold no maze 5+ frames long.
-    pairs = dataclasses.replace(TINY, cross_maze=False, buckets=[[0], [1], [2], [3, 4]])
+    pairs = TINY.model_copy(update=dict(cross_maze=False, buckets=[[0], [1], [2], [3, 4]]))
     report = run(demos_dir, tmp_path, name="d8", pairs=pairs)
     for s in SPLITS:
         assert read_pairs(tmp_path / "pairs" / s).same_maze.all()
@@ -79,7 +77,7 @@ def test_no_cross_maze_pairs_when_disabled(demos_dir, tmp_path):
 def test_same_seed_same_bytes(demos_dir, tmp_path):
     run(demos_dir, tmp_path, out="one")
     run(demos_dir, tmp_path, out="two")
-    run(demos_dir, tmp_path, pairs=dataclasses.replace(TINY, seed=4), out="three")
+    run(demos_dir, tmp_path, pairs=TINY.model_copy(update=dict(seed=4)), out="three")
     for s in SPLITS:
         for shard in sorted((tmp_path / "one" / s).iterdir()):
             assert shard.read_bytes() == (tmp_path / "two" / s / shard.name).read_bytes()
@@ -126,24 +124,21 @@ def test_oracle_exact_within_maze(demos_dir, name):
         (dict(buckets=[]), r"pairs\.buckets: at least one bucket"),
         (dict(buckets=[[0], [2, 1]]), r"pairs\.buckets\[1\] = \[2, 1\]: must be \[d\] or \[lo, hi\]"),
         (dict(buckets=[[0], [5000]]), r"pairs\.buckets\[1\] = \[5000\]: no pair of the train split is 5000"),
-        (dict(fractions=SplitFractions(0.8, 0.1, 0.2)), r"pairs\.fractions: train \+ val \+ test = 1\.1"),
-        (dict(fractions=SplitFractions(0.98, 0.01, 0.01)), r"pairs\.fractions\.val = 0\.01: leaves no maze"),
+        (dict(fractions=dict(train=0.8, val=0.1, test=0.2)), r"pairs\.fractions: train \+ val \+ test = 1\.1"),
+        (dict(fractions=dict(train=0.98, val=0.01, test=0.01)), r"pairs\.fractions\.val = 0\.01: leaves no maze"),
     ],
 )
 def test_bad_params_write_nothing(demos_dir, tmp_path, change, message):
     with pytest.raises(ParamsError, match=message):
         from stages.params import build
 
-        raw = dataclasses.asdict(TINY) | {
-            k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in change.items()
-        }
-        pairs = build(PairsParams, raw, "pairs")
+        pairs = build(PairsParams, TINY.model_dump() | change, "pairs")
         run(demos_dir, tmp_path, pairs=pairs)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_within_maze_bucket_wider_than_any_maze(demos_dir, tmp_path):
-    pairs = dataclasses.replace(TINY, cross_maze=False, buckets=[[0], [100]])
+    pairs = TINY.model_copy(update=dict(cross_maze=False, buckets=[[0], [100]]))
     with pytest.raises(ParamsError, match=r"pairs\.buckets\[1\] = \[100\].*longest maze has \d+ frames"):
         run(demos_dir, tmp_path, name="d8", pairs=pairs)
     assert list(tmp_path.iterdir()) == []

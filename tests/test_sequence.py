@@ -276,7 +276,7 @@ def test_task_params_reject_bad_values():
 
     good = {"datasets": {"d": {"grid_size": 8, "mazes": 1, "min_rooms": 1, "max_rooms": 2, "seed": 0}}}
     assert parse_params({**good, "task": {"tau": 1e-6}}).task.time_limit == 100
-    with pytest.raises(ParamsError, match=r"task\.tau = -1.0: must be in \[0.0, inf\]"):
+    with pytest.raises(ParamsError, match=r"task\.tau = -1\.0: must be greater than or equal to 0"):
         parse_params({**good, "task": {"tau": -1.0}})
     with pytest.raises(ParamsError, match=r"task\.time_limit = 0"):
         parse_params({**good, "task": {"time_limit": 0}})

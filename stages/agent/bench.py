@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import gymnasium
@@ -74,7 +73,7 @@ def bench_ppo(repeats: int, ours_steps: int = 65_536, reference_steps: int = 819
     params = load_params()
     name = "maze16_10k"
     paths = DatasetPaths(name)
-    agent = replace(params.agent, n_envs=16)
+    agent = params.agent.model_copy(update={"n_envs": 16})
     threads = update_threads(agent)
     if not paths.demos.exists():
         raise SystemExit(f"{paths.demos} missing: run `dvc repro demos@{name}` first")

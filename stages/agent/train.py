@@ -30,7 +30,6 @@ import re
 import time
 import zipfile
 from collections import deque
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +60,7 @@ CURVE_COLUMNS = (
     "steps_per_second",
 )  # fmt: skip
 WINDOW = 16
+
 
 def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | None) -> Encoder | None:
     """The encoder a reward pays by (None for sparse); a clear error for a bad reward or encoder file."""
@@ -315,8 +315,8 @@ def run_agent(
     # What a checkpoint must match to be resumed: every input that changes the run.
     key = fingerprint(
         {
-            "dataset": asdict(dataset), "reward": reward, "checkpoint_every": checkpoint_every, "task": asdict(task),
-            "agent": {k: v for k, v in asdict(params).items() if k not in ("datasets", "save_every")},
+            "dataset": dataset.model_dump(), "reward": reward, "checkpoint_every": checkpoint_every,
+            "task": task.model_dump(), "agent": params.model_dump(exclude={"datasets", "save_every"}),
             "encoder": _file_digest(encoder_path if reward != "sparse" else None),
             "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
         }

@@ -33,7 +33,10 @@ from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams
 from stages.tdc import PairTask
 
-WORLDS = {8: DatasetParams(8, 300, 1, 2, seed=900), 16: DatasetParams(16, 60, 3, 6, seed=901)}
+WORLDS = {
+    8: DatasetParams(grid_size=8, mazes=300, min_rooms=1, max_rooms=2, seed=900),
+    16: DatasetParams(grid_size=16, mazes=60, min_rooms=3, max_rooms=6, seed=901),
+}
 
 
 def _video(root: Path, ds: DatasetParams, val_pairs: int):

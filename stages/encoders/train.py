@@ -16,7 +16,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -184,7 +184,7 @@ def run_fingerprint(params: EncoderParams, runtime: Runtime, *parts) -> str:
     epochs count where the learning rate's schedule spans them), `parts` (network config, data
     digest, ...) and the precision."""
     resumable = [k for k in RESUMABLE_PARAMS if not (k == "epochs" and params.schedule != "constant")]
-    train_params = {k: v for k, v in asdict(params).items() if k not in resumable}
+    train_params = {k: v for k, v in params.model_dump().items() if k not in resumable}
     return fingerprint(train_params, *parts, runtime.describe()["precision"])
 
 
