@@ -37,6 +37,7 @@ from tqdm import tqdm
 from stages import paper
 from stages.atomic import atomic_path, write_json
 from stages.encoders import Encoder, EncoderFileError, load_encoder
+from stages.errors import run_cli
 from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
 from stages.params import AnalysisParams, DatasetParams, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -296,4 +297,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 import stages  # noqa: F401
+from stages.errors import run_cli
 
 
 def bench_demos(repeats: int, mazes: int, workers: int) -> None:
@@ -262,4 +263,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 import stages  # noqa: F401  (registers the environments)
 from stages.atomic import atomic_dir, write_json
+from stages.errors import run_cli
 from stages.expert import MazeSolver
 from stages.params import DatasetParams, DemosParams, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -208,4 +209,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -35,6 +35,7 @@ from tqdm import tqdm
 from stages import paper
 from stages.agent.train import reward_encoder, task_env
 from stages.atomic import atomic_path, write_json
+from stages.errors import InputError, MissingFileError, run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.records import ROLLOUT, Frames, read_frames, read_mazes, select_mazes, split_ranges, write_mcap
@@ -43,7 +44,7 @@ from stages.world.maze import read_pose
 from stages.world.render import png, render_frames
 
 
-class AgentModelError(ValueError):
+class AgentModelError(InputError, ValueError):
     """A model file that is not an agent of this dataset, reward and checkpoint spacing."""
 
 
@@ -330,7 +331,7 @@ def load_agent(model_path: Path, dataset: DatasetParams, reward: str, checkpoint
     """The trained model; a clear error if it is not one of this dataset's grid and this reward."""
     model_path = Path(model_path)
     if not model_path.exists():
-        raise FileNotFoundError(f"{model_path}: no agent model (run the agent stage first)")
+        raise MissingFileError(f"{model_path}: no agent model (run the agent stage first)")
     model = PPO.load(model_path, device="cpu")
     run = getattr(model, "maze_run", None)
     if not isinstance(run, dict):
@@ -409,4 +410,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

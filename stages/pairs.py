@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from stages.atomic import atomic_dir, write_json
+from stages.errors import run_cli
 from stages.expert.oracle import PairOracle
 from stages.params import DatasetParams, PairsParams, ParamsError, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -152,4 +153,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

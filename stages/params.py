@@ -16,10 +16,11 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from stages.errors import InputError
 from stages.world.maze import max_rooms
 
 
-class ParamsError(ValueError):
+class ParamsError(InputError, ValueError):
     """A parameter is missing, unknown, of the wrong type or out of range."""
 
 
@@ -385,7 +386,7 @@ def build(section: type[Section], raw: Any, where: str = "") -> Any:
     except ValidationError as e:
         # Report keys as params.yaml spells them: the section's own errors, placed at `where`.
         errors = [{**x, "loc": prefix + tuple(x["loc"])} for x in e.errors()]
-        raise ParamsError("\n".join(_messages(errors))) from None
+        raise ParamsError("; ".join(_messages(errors))) from None
 
 
 def parse_params(raw: Any) -> Params:

@@ -38,6 +38,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from stages.atomic import atomic_path
+from stages.errors import BadFileError, MissingFileError
 from stages.params import PairsParams, ParamsError
 
 #: Video clock: 10 frames per second, as minigrid's render_fps.
@@ -215,15 +216,15 @@ def read_frames(path: Path) -> Frames:
     """Read `frames.parquet`; raise ValueError naming the file if it is not one."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no frames file (run the demos stage first)")
-    table = pq.read_table(path)
+        raise MissingFileError(f"{path}: no frames file (run the demos stage first)")
+    table = _read_parquet(path)
     expected = [c.name for c in FRAME_COLUMNS]
     if table.column_names != expected or b"grid_size" not in (table.schema.metadata or {}):
-        raise ValueError(f"{path}: not a frames file; columns {table.column_names}, expected {expected}")
+        raise BadFileError(f"{path}: not a frames file; columns {table.column_names}, expected {expected}")
     w = int(table.schema.metadata[b"grid_size"])
     obs_col = table.column("obs")
     if len(obs_col) and pc.any(pc.not_equal(pc.binary_length(obs_col), w * w * 3)).as_py():
-        raise ValueError(f"{path}: obs entries must be {w * w * 3} bytes ({w}x{w}x3)")
+        raise BadFileError(f"{path}: obs entries must be {w * w * 3} bytes ({w}x{w}x3)")
     obs = _binary_rows(obs_col, w * w * 3).reshape(-1, w, w, 3)
     return Frames(
         index=table.column("index").to_numpy(),
@@ -232,6 +233,14 @@ def read_frames(path: Path) -> Frames:
         obs=obs,
         action=table.column("action").fill_null(-1).to_numpy().astype(np.int8),
     )
+
+
+def _read_parquet(path: Path) -> pa.Table:
+    """The table of a Parquet file; BadFileError naming the file if it is truncated or not Parquet."""
+    try:
+        return pq.read_table(path)
+    except (pa.ArrowException, OSError) as e:
+        raise BadFileError(f"{path}: not a readable Parquet file ({e})") from e
 
 
 def _binary_rows(column: pa.ChunkedArray, width: int) -> np.ndarray:
@@ -279,8 +288,8 @@ def read_mazes(path: Path):
     """`mazes.parquet` as a pandas DataFrame."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: no mazes file (run the demos stage first)")
-    return pq.read_table(path).to_pandas()
+        raise MissingFileError(f"{path}: no mazes file (run the demos stage first)")
+    return _read_parquet(path).to_pandas()
 
 
 # ---------------------------------------------------------------- pairs
@@ -351,17 +360,17 @@ def read_pairs(split_dir: str | Path, num_frames: int | None = None) -> PairSpli
     split_dir = Path(split_dir)
     shards = sorted(split_dir.glob("part-*.parquet"))
     if not shards:
-        raise FileNotFoundError(f"{split_dir}: no pair shards (part-*.parquet); run the pairs stage first")
+        raise MissingFileError(f"{split_dir}: no pair shards (part-*.parquet); run the pairs stage first")
     expected = [c.name for c in PAIR_COLUMNS]
     tables = []
     for shard in shards:
-        table = pq.read_table(shard)
+        table = _read_parquet(shard)
         if table.column_names != expected:
-            raise ValueError(f"{shard}: not a pair shard; columns {table.column_names}, expected {expected}")
+            raise BadFileError(f"{shard}: not a pair shard; columns {table.column_names}, expected {expected}")
         if num_frames is not None and len(table):
             top = max(pa.compute.max(table["a"]).as_py(), pa.compute.max(table["b"]).as_py())
             if top >= num_frames or pa.compute.min(table["a"]).as_py() < 0:
-                raise ValueError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
+                raise BadFileError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
         tables.append(table)
     table = pa.concat_tables(tables)
     return PairSplit(**{c: table[c].to_numpy() for c in expected})

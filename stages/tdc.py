@@ -30,6 +30,7 @@ from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
 from stages.encoders.report import confusion, confusion_png, recipe_differences, write_curves
 from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
+from stages.errors import run_cli
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 from stages.paths import DatasetPaths
 from stages.records import PairSplit
@@ -193,4 +194,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -28,6 +28,7 @@ from stages.encoders.files import save_encoder
 from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
 from stages.encoders.report import write_curves
 from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
+from stages.errors import run_cli
 from stages.params import DatasetParams, VaeParams, load_params, stage_parser
 from stages.paths import DatasetPaths
 from stages.world.maze import OBJ_AGENT
@@ -231,4 +232,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

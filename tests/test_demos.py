@@ -7,6 +7,7 @@ from PIL import Image
 
 from stages.atomic import atomic_dir
 from stages.demos import run_demos
+from stages.errors import BadFileError
 from stages.params import DemosParams
 from stages.records import iter_mcap_images, read_frames, read_mazes, read_mcap_frames
 from stages.world.render import render_frames
@@ -103,3 +104,8 @@ def test_read_frames_rejects_other_files(tmp_path):
         read_frames(bad)
     with pytest.raises(FileNotFoundError, match="run the demos stage first"):
         read_frames(tmp_path / "none.parquet")
+    cut = tmp_path / "cut.parquet"  # a frames file cut short, as by a full disk: named, not pyarrow's raw error
+    pq.write_table(pa.table({"x": list(range(1000))}), cut)
+    cut.write_bytes(cut.read_bytes()[:300])
+    with pytest.raises(BadFileError, match=r"cut\.parquet: not a readable Parquet file"):
+        read_frames(cut)

@@ -21,10 +21,11 @@ def demos_dir(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("demos")
     made = {}
+    prefixed = DemosParams(random_prefix=6, image_mazes=0)
     for name, ds, demos in [
         ("d16", DatasetParams(grid_size=16, mazes=30, min_rooms=3, max_rooms=6, seed=5), DemosParams(image_mazes=0)),
         ("d8", DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=6), DemosParams(image_mazes=0)),
-        ("d8p", DatasetParams(grid_size=8, mazes=8, min_rooms=1, max_rooms=2, seed=7), DemosParams(random_prefix=6, image_mazes=0)),
+        ("d8p", DatasetParams(grid_size=8, mazes=8, min_rooms=1, max_rooms=2, seed=7), prefixed),
     ]:
         run_demos(ds, demos, root / name, root / f"{name}.json")
         made[name] = (ds, root / name)

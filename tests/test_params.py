@@ -120,3 +120,26 @@ def test_the_documented_paper_recipe_command_gives_the_papers_tdc_training():
     assert (params.tdc.lr, params.tdc.schedule, params.tdc.epochs, params.tdc.epoch_size) == (1e-4, "constant", 15, 0)
     assert params.vae.epochs == 15 and params.vae.epoch_size == 0
     assert recipe_differences(load_params("params.yaml").tdc) != []  # the default departs, and says so
+
+
+def test_a_stage_command_line_says_a_bad_input_in_one_line(tmp_path):
+    """The project's own errors reach the user as `error: <message>` and exit status 1, no traceback."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(with_change("datasets.maze8.max_rooms", 9)))
+    root = Path(__file__).resolve().parents[1]
+    run = lambda *args: subprocess.run(  # noqa: E731
+        [sys.executable, "-m", *args], cwd=tmp_path, capture_output=True, text=True, env={"PYTHONPATH": str(root)}
+    )
+    bad = run("stages.demos", "maze8")
+    assert bad.returncode == 1
+    assert bad.stderr == "error: datasets.maze8.max_rooms = 9: at most 3 rooms fit a 8x8 grid\n"
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(GOOD))
+    missing = run("stages.pairs", "maze8")  # its demos were never made
+    assert missing.returncode == 1
+    assert (
+        missing.stderr.startswith("error: data/demos/maze8/frames.parquet: no frames file")
+        and missing.stderr.count("\n") == 1
+    )

@@ -1,3 +1,4 @@
 from stages.agent.train import main
+from stages.errors import run_cli
 
-main()
+run_cli(main)

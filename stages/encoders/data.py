@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.errors import BadFileError
 from stages.records import SPLITS, Frames, PairSplit, read_frames, read_pairs
 
 
@@ -52,14 +53,16 @@ def load_encoder_data(frames_path: str | Path, pairs_dir: str | Path, grid_size:
     frames_path, pairs_dir = Path(frames_path), Path(pairs_dir)
     frames = read_frames(frames_path)
     if frames.grid_size != grid_size:
-        raise ValueError(f"{frames_path}: frames of {frames.grid_size}x{frames.grid_size} grids, expected {grid_size}")
+        raise BadFileError(
+            f"{frames_path}: frames of {frames.grid_size}x{frames.grid_size} grids, expected {grid_size}"
+        )
     if not np.array_equal(frames.index, np.arange(len(frames))):
-        raise ValueError(f"{frames_path}: frame `index` is not 0..F-1 in order; pair indices could not address it")
+        raise BadFileError(f"{frames_path}: frame `index` is not 0..F-1 in order; pair indices could not address it")
     pairs = {}
     for s in SPLITS:
         split = read_pairs(pairs_dir / s, num_frames=len(frames))
         if len(split) == 0:
-            raise ValueError(f"{pairs_dir / s}: the split holds no pairs")
+            raise BadFileError(f"{pairs_dir / s}: the split holds no pairs")
         pairs[s] = split
     return EncoderData(frames, pairs)
 

@@ -30,11 +30,12 @@ import torch
 from stages.atomic import atomic_path
 from stages.encoders.networks import CHANNEL_NAMES, VOCAB, Conv3x3, NetConfig, build_network
 from stages.encoders.train import resolve_device
+from stages.errors import InputError
 
 FORMAT, VERSION = "tdc-maze-encoder", 2
 
 
-class EncoderFileError(ValueError):
+class EncoderFileError(InputError, ValueError):
     """An encoder file is missing, unreadable, or does not fit the observations."""
 
 

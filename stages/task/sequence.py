@@ -52,6 +52,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from stages.errors import BadFileError, MissingFileError
 from stages.jit import depends_on
 from stages.records import Frames, read_frames, read_mazes
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
@@ -368,7 +369,7 @@ class MazeSequence:
         """Read `data/demos/<dataset>/`; ValueError naming the problem if it does not fit."""
         demos_dir = Path(demos_dir)
         if not demos_dir.is_dir():
-            raise FileNotFoundError(f"{demos_dir}: no demos dataset there (run the demos stage first)")
+            raise MissingFileError(f"{demos_dir}: no demos dataset there (run the demos stage first)")
         frames = read_frames(demos_dir / "frames.parquet")
         mazes = read_mazes(demos_dir / "mazes.parquet")
         return cls.from_frames(frames, mazes, grid_size, checkpoint_every, str(demos_dir))
@@ -382,11 +383,11 @@ class MazeSequence:
         if checkpoint_every < 1:
             raise ValueError(f"checkpoint_every = {checkpoint_every}: must be >= 1")
         if frames.grid_size != grid_size or (mazes.grid_size != grid_size).any():
-            raise ValueError(
+            raise BadFileError(
                 f"{where}: the demos are {frames.grid_size}x{frames.grid_size} mazes, but grid_size = {grid_size}"
             )
         if len(frames) == 0 or not np.array_equal(mazes.maze_id.to_numpy(), np.arange(len(mazes))):
-            raise ValueError(f"{where}: mazes.parquet must list mazes 0..K-1 in order, with frames")
+            raise BadFileError(f"{where}: mazes.parquet must list mazes 0..K-1 in order, with frames")
         first = mazes.first_frame.to_numpy().astype(np.int64)
         start_obs = frames.obs[first]
         k = len(first)
@@ -394,7 +395,7 @@ class MazeSequence:
         start_dir = mazes.start_dir.to_numpy().astype(np.int64)
         agent = start_obs[np.arange(k), start_pos[:, 0], start_pos[:, 1]]
         if not ((agent[:, 0] == OBJ_AGENT) & (agent[:, 2] == start_dir)).all():
-            raise ValueError(f"{where}: mazes.parquet start states do not match the first frames")
+            raise BadFileError(f"{where}: mazes.parquet start states do not match the first frames")
         door_pos = np.zeros((k, MAX_DOORS, 2), dtype=np.int64)
         num_doors = np.zeros(k, dtype=np.int64)
         for m in range(k):
