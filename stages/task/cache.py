@@ -54,9 +54,17 @@ def _insert(keys, rows, new_keys, new_rows):
         rows[h] = new_rows[i]
 
 
+@numba.njit(cache=True, inline="always")
+def state_key(maze, doors, x, y, direction, size):
+    """One int64 per state (maze, open doors < 2^6, y, x, direction): of one state in the task's
+    kernels (inlined, scalars: no call cost), of many from Python (int64 arrays)."""
+    return (((maze * 64 + doors) * size + y) * size + x) * 4 + direction
+
+
 def state_keys(maze: np.ndarray, door_mask: np.ndarray, pos: np.ndarray, direction: np.ndarray, size: int):
-    """int64[N]: one integer per state (maze, open doors, y, x, direction); doors < 2^6."""
-    return (((maze * 64 + door_mask) * size + pos[:, 1]) * size + pos[:, 0]) * 4 + direction
+    """int64[N]: `state_key` of N states, `pos` int[N, 2] as (x, y)."""
+    i64 = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731  (one compiled signature)
+    return state_key(i64(maze), i64(door_mask), i64(pos[:, 0]), i64(pos[:, 1]), i64(direction), size)
 
 
 def check_embeddings(emb, n: int, what: str, dim: int | None = None) -> np.ndarray:

@@ -55,7 +55,7 @@ from gymnasium.vector.utils import batch_space
 from stages.errors import BadFileError, MissingFileError
 from stages.jit import depends_on
 from stages.records import Frames, read_frames, read_mazes
-from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_keys
+from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, slot, state_key, state_keys
 from stages.world.batched import (
     AGENT_DIR,
     AGENT_X,
@@ -135,7 +135,7 @@ def _add_miss(table, key, frame, miss_keys, miss_frames, misses):
     return misses + 1
 
 
-@depends_on(slot)
+@depends_on(slot, state_key)
 @numba.njit(cache=True)
 def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, visit, miss_keys, miss_frames):
     """visit[i] = (key of the state env i stepped into, key of the next maze's start state if it reached
@@ -159,11 +159,8 @@ def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, vis
         if flags[GOAL, i] and m + 1 < num_mazes:
             visit[i, 1] = start[m + 1, START_KEY]
             misses = _add_miss(table, visit[i, 1], start_obs[m + 1], miss_keys, miss_frames, misses)
-        # `cache.state_keys` of the state now. Written out here, as is the cache probe: a helper
-        # taking arrays costs two reference count updates per array and call (~5 µs a step over 64
-        # envs), inline or not; `_add_miss` only runs on the rare misses.
         x, y, d = state[i, AGENT_X], state[i, AGENT_Y], state[i, AGENT_DIR]
-        key = (((m * 64 + state[i, OPEN_DOORS]) * size + y) * size + x) * 4 + d
+        key = state_key(m, state[i, OPEN_DOORS], x, y, d, size)
         h = slot(table, key)
         visit[i, 0], visit[i, 2] = key, h
         if table[h] != key:  # a new state: queue it with its turned twins
@@ -175,7 +172,20 @@ def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, vis
     return misses
 
 
-@depends_on(slot)
+@numba.njit(cache=True, inline="always")
+def pays(embedding, checkpoint, tau2):
+    """The embedding reward's rule: a state pays the next checkpoint when ‖φ(s) − φ(checkpoint)‖² < τ²
+    (float32[d] each). It stops summing once past τ²: with the paper's tiny τ, at the first entries."""
+    d2 = 0.0
+    for c in range(embedding.shape[0]):
+        diff = embedding[c] - checkpoint[c]
+        d2 += diff * diff
+        if d2 >= tau2:
+            return False
+    return d2 < tau2
+
+
+@depends_on(slot, pays)
 @numba.njit(cache=True)
 def _settle(
     episode, flags, state, visit, table, rows, store, checkpoint_emb, first_checkpoint,
@@ -199,7 +209,7 @@ def _settle(
         else:
             progress = False
             # v = 0: the state the agent stepped into; v = 1: on a goal, the next maze's start state
-            # (it follows the goal in the video). The pay test is written out, not a helper (see `_visit`).
+            # (it follows the goal in the video).
             for v in range(2):
                 if v == 1:
                     if not flags[GOAL, i]:
@@ -224,14 +234,7 @@ def _settle(
                 h = visit[i, 2] if v == 0 else slot(table, key)
                 if table[h] != key:  # a state that was new: encoded since, its slot changed (or the table grew)
                     h = slot(table, key)
-                row = rows[h]
-                d2 = 0.0
-                for c in range(store.shape[1]):
-                    diff = store[row, c] - checkpoint_emb[p, c]
-                    d2 += diff * diff
-                    if d2 >= tau2:  # far already: with the paper's tiny tau most tests stop at the first entries
-                        break
-                if d2 < tau2:
+                if pays(store[rows[h]], checkpoint_emb[p], tau2):
                     episode[i, LAST_PAID], episode[i, POINTER] = p, p + 1
                     r += 1.0
                     progress = True
