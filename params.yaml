@@ -1,5 +1,5 @@
 # Every random choice of the pipeline flows from here. Schema and allowed
-# ranges: stages/params.py (one dataclass per section).
+# ranges: stages/params.py (one pydantic model per section).
 
 # Frames of the expert video between two reward checkpoints (the paper: 4 and 8).
 # `dvc exp run -S checkpoint_every=8` reruns what depends on it.

@@ -158,7 +158,7 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
     from stages.paths import DatasetPaths
     from stages.task import MazeSequence, MazeSequenceEnv
 
-    torch.set_num_threads(1)  # one thread while collecting rollouts (DESIGN §7)
+    torch.set_num_threads(1)  # as the agent stage collects its rollouts
     name, seed, n, chunk = "MiniGrid-RoomsMaze-16x16-v0", 1234, 64, 3000
     rng = np.random.default_rng(0)
     runs = {

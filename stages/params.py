@@ -296,8 +296,7 @@ class VaeParams(EncoderParams):
     """Stage `vae`: the baseline encoder; its latent mean is the VAE embedding."""
 
     latent_dim: int = Field(32, ge=1, le=65536, description="latent size (the paper: 32)")
-    # The paper gives no learning rate for its VAE; at the TDC's 1e-4 it learns far
-    # slower (8×8 ×1k, 4 epochs: test −ELBO 76 vs 28 at 1e-3).
+    # The paper gives no learning rate for its VAE; at the TDC's 1e-4 it learns far slower (README, Encoders).
     lr: float = Field(1e-3, ge=1e-7, le=1.0, description="Adam learning rate (the paper gives none for the VAE)")
     kl_warmup_epochs: int = Field(
         3, ge=0, le=10_000, description="KL weight ramps 1/(n+1), 2/(n+1), ... to 1 over the first n epochs; 0 = none"

@@ -50,10 +50,9 @@ def kl_weight(epoch: int, warmup_epochs: int) -> float:
 
     KL warm-up: with the full weight from the first step the posterior collapses
     onto the maze's layout and the decoder never learns the one-cell agent
-    (8×8 ×1k, 12 epochs: test −ELBO 23.0 and the agent decoded in 0.2 % of test
-    frames without warm-up; 22.4 and 11 % with 4 warm-up epochs). Only
-    training sees the weight: validation, early stopping and the test score
-    the true ELBO, and the `train_loss` curve is the weighted loss.
+    (README, Encoders, has the measurement). Only training sees the weight:
+    validation, early stopping and the test score the true ELBO, and the
+    `train_loss` curve is the weighted loss.
     """
     return min(1.0, epoch / (warmup_epochs + 1))
 

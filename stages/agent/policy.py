@@ -17,7 +17,7 @@ Shapes (B observations, W = grid size, C1, C2 = `channels`, d = embedding size):
     out      concat: hidden + goal_features
 
 Why "patch": the one-hot code fed to a linear map is the same as a per-channel `nn.Embedding`, but
-its backward pass is far cheaper on a CPU (DESIGN.md §7); and a 2×2 stride-2 convolution is a
+its backward pass is far cheaper on a CPU (no scatter-add); and a 2×2 stride-2 convolution is a
 linear map of each 2×2 patch, which as a plain matrix product on channels-last tensors costs a
 fraction of a convolution call at these sizes (oneDNN's small convolutions, forward and backward,
 were most of PPO's update). No cell is skipped: every cell is in exactly one patch. With `bf16` the

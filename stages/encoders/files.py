@@ -116,12 +116,11 @@ def for_inference(network: torch.nn.Module, device: torch.device) -> torch.nn.Mo
 
     - Direct convolutions: the unrolled-matmul ones (`networks.Conv3x3(dense=True)`)
       pay off in training's backward; without one, oneDNN's direct kernel is faster
-      at every batch size, as the unrolled matrix is rebuilt on each call (16×16
-      TDC, one thread: 4 frames 2.1 ms against 7.5, 1024 frames 307 ms against 326).
+      at every batch size, as the unrolled matrix is rebuilt on each call.
     - Each batch norm folded into the convolution before it (in eval mode it is
-      an affine map per channel): 9–15 % less time.
-    - Convolution weights channels-last, the layout of the trunk's activations:
-      ~10 % less time for a few frames, the same numbers.
+      an affine map per channel).
+    - Convolution weights channels-last, the layout of the trunk's activations
+      (the same numbers). README, Speed, has what each saves.
     """
     network.eval()
     for module in network.modules():

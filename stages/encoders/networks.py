@@ -69,7 +69,7 @@ class CellEmbedding(nn.Module):
 
     `fast=True` computes the same map as a multi-hot vector times the block-diagonal
     matrix of the three tables: a dense matmul instead of three gathers, whose
-    backward (a scatter-add) is slow on CPU (DESIGN.md §7). Both give the same
+    backward (a scatter-add) is slow on CPU. Both give the same
     numbers from the same weights; the output is channels-last in memory.
     """
 
@@ -110,9 +110,9 @@ class Conv3x3(nn.Conv2d):
     With `dense=True`, an input grid of ≤ `DENSE_MAX_CELLS` cells (the residual
     blocks' 2×2 and 4×4) is convolved as one matmul of the flattened
     channels-last input with the unrolled ("Toeplitz") weight matrix: oneDNN's
-    direct convolution is slow on such tiny grids (measured on this 2-core CPU:
-    ~8 GMAC/s for a 64-channel 2×2 backward), while a [N, H·W·C] × [H·W·C, H'·W'·C'] matmul runs on the
-    bf16 units. Same weights, same function; only the kernel differs.
+    direct convolution is slow on such tiny grids, above all backward, while a
+    [N, H·W·C] × [H·W·C, H'·W'·C'] matmul runs on the bf16 units. Same weights,
+    same function; only the kernel differs.
     """
 
     def __init__(self, cin: int, cout: int, stride: int = 1, dense: bool = False):
@@ -240,9 +240,8 @@ class VAE(nn.Module):
 
     Why not a mirror of the trunk (upsampling from W/4): nearest-upsampled
     features are constant over 4×4 blocks, and such a decoder never learned to
-    place the one-cell agent, goal or doors (8×8 ×1k: agent decoded in 0 % of
-    test frames, even as a plain autoencoder 2 %; this decoder: 22 % as an
-    autoencoder, at fewer multiply-adds). The paper does not describe its decoder.
+    place the one-cell agent, goal or doors, not even as a plain autoencoder
+    (README, Encoders). The paper does not describe its decoder.
     """
 
     def __init__(self, cfg: NetConfig, fast: bool = True):

@@ -89,9 +89,8 @@ def cpu_threads(requested: int, grid_size: int) -> int:
     """Torch CPU threads: `requested`, or for 0 (auto) one per core, but one for small grids.
 
     An 8×8 frame's convolutions are too small to split across cores: the
-    threads mostly wait for each other (measured, TDC on this 2-core CPU:
-    4 600 pairs/s on one thread against 3 600 on two; 16×16: 760 against 1 290).
-    More threads than cores oversubscribe the machine (DESIGN.md §7).
+    threads mostly wait for each other, and one thread trains faster than two
+    (README, Speed). More threads than cores oversubscribe the machine.
     """
     if requested:
         return requested

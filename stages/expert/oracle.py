@@ -112,7 +112,7 @@ def frame_facts(
     """BFS facts of every frame; `first_frame[m]` is maze m's first frame index.
 
     `from_start` is only searched up to `cap` actions (beyond: UNREACHABLE).
-    About 2 ms per 16×16 maze (one full backward BFS), so `workers` processes help.
+    One full backward BFS per maze, the stage's main cost, so `workers` processes help.
     """
     num_mazes = len(first_frame)
     _SHARED.update(bounds=np.append(first_frame, len(frames)), obs=frames.obs, cap=cap)

@@ -28,11 +28,9 @@ goal = float32[d] the next checkpoint's embedding, zeros once none is left);
 calls: the first time an agent enters a maze, every state of its start room
 (doors closed, the agent anywhere it can walk, any direction) is encoded at
 once, in batches of `TABLE_BATCH`; later a new state is encoded with its three
-turned twins. An encoder call has a fixed cost, next to its cost a frame
-(the TDC network on one thread: ~0.9 ms and ~0.2 ms; the bench's small conv
-encoder ~0.25 and ~0.06 ms), and a learning agent starts near random: the
-bench's random agents visit most of the start room in the first few hundred
-steps (~120 of its cells, in ~110 calls without the table).
+turned twins. An encoder call has a fixed cost several times that of a frame,
+and a learning agent starts near random, visiting most of its start room in
+its first few hundred steps (README, Speed).
 
 info (gymnasium vector style, a `_key` mask beside each key):
     every step   maze (index in the video), checkpoint (last checkpoint paid, −1 none),
@@ -84,9 +82,8 @@ from stages.world.maze import (
 
 REWARDS = ("sparse", "embedding")
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
-#: Frames per encoder call when a start room is tabulated: a frame costs the least from batches of
-#: ~64 on (~0.2 ms for the TDC network, ~0.06 for the bench's small conv encoder, one thread); by
-#: 512 the activations outgrow the caches (~0.3 and ~0.08 ms).
+#: Frames per encoder call when a start room is tabulated: from about this many on a frame costs
+#: the least; far larger batches outgrow the CPU caches (README, Speed).
 TABLE_BATCH = 64
 
 
@@ -98,14 +95,13 @@ TABLE_BATCH = 64
 # are known), `_finish` follows in the same call: `_settle` pays checkpoints and
 # goals, moves pointers, runs the time limit and fills the outputs, then the
 # maze loads it asks for and the observation copy. Otherwise Python encodes the
-# missing states in one batch and calls `_finish` itself. Numpy's many small
-# calls cost ~165 µs per step here; the kernel ~11 µs over 64 envs, of which
-# ~1.7 µs is numba's dispatch (~60 ns an array argument, hence the packed
-# arrays) and ~3 µs filling the two fresh observation arrays (113 KB). The
-# kernels call each other once per step, not per env (a call passes every array
-# with a reference count update), and `jit.depends_on` recompiles them when a
-# kernel of another file they compile in (`cache.slot`, `batched.py`'s) is
-# edited.
+# missing states in one batch and calls `_finish` itself. One kernel call
+# replaces numpy's many small calls per step; numba's dispatch costs per array
+# argument, hence the packed arrays. The kernels call each other once per step,
+# not per env (a call passes every array with a reference count update); scalar
+# helpers (`cache.state_key`, `pays`) are inlined. `jit.depends_on` recompiles
+# the kernels when a kernel of another file they compile in (`cache.py`'s,
+# `batched.py`'s) is edited.
 
 #: Columns of `MazeSequenceEnv.episode`, int64[N, 6].
 MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
@@ -113,7 +109,7 @@ MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
 #: maze's goal) and truncated (unused: the task has its own time limit), as `_step_mazes` fills
 #: the first two; and the envs whose episode ended last step (the next one restarts them).
 GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
-#: A step's fresh outputs, packed (each array argument costs ~60 ns of dispatch): rows of
+#: A step's fresh outputs, packed (each array argument costs dispatch time): rows of
 #: float64[2, N], int64[5, N] and bool[3, N].
 REWARD, MEAN_STEPS = range(2)
 MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS = range(5)
@@ -145,8 +141,7 @@ def _visit(episode, flags, num_mazes, start, start_obs, grids, state, table, vis
 
     A new state brings its three turned twins along (same cell and doors, the other directions; the
     key's last digit, the frame's agent cell): an agent turns often, and one encoder call of four
-    frames costs far less than the calls they would otherwise take (TDC network: ~2 ms for four
-    frames, ~1.1 ms for one).
+    frames costs far less than the four calls they would otherwise take.
     """
     obs = grids[OBS]
     size = obs.shape[1]
@@ -245,7 +240,7 @@ def _settle(
         out_b[OUT_TERMINATED, i], out_b[OUT_TRUNCATED, i], out_b[OUT_ENDED, i] = term, trunc, done
         flags[RESTART, i] = done
         ends += done
-        if embedding:  # a plain loop: numba's row assignment checks for overlap, ~10x slower
+        if embedding:  # a plain loop: numba's row assignment checks for overlap, far slower
             p = episode[i, POINTER]
             for c in range(goal_obs.shape[1]):
                 goal_obs[i, c] = checkpoint_emb[p, c]

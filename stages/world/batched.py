@@ -1,6 +1,6 @@
 """The maze world, batched: N mazes held as arrays and stepped at once by numba.
 
-The minigrid reference (`minigrid_env.py`) steps at ~3 000 steps/s; PPO wants
+The minigrid reference (`minigrid_env.py`) steps at thousands of steps a second; PPO wants
 millions of steps per run. `MazeBatch` holds the same dynamics as plain arrays,
 and `BatchedRoomsMazeEnv` wraps it as a gymnasium `VectorEnv`, registered as
 the `vector_entry_point` of the `MiniGrid-RoomsMaze-*` ids:
@@ -82,7 +82,7 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 # (stages/task/sequence.py, once per step; `jit.depends_on` recompiles it when
 # this file changes). Inside them, the work per maze is written out rather than
 # put in helpers taking arrays: numba passes every array of a call with a
-# reference count update (~100 ns per maze and step, 5x the step itself).
+# reference count update, which per maze and step would cost more than the step itself.
 # (`_load_layouts` calls `_encode_layout` per maze, but only on resets.)
 
 #: Columns of `MazeBatch.state`, int64[N, 6], the small integers of each maze in one kernel argument:
@@ -102,14 +102,14 @@ def _step_mazes(grids, state, door_pos, actions, ended, max_steps, rewards, flag
     grids uint8[2, N, W, W, 3]: grids[CELLS] the grid encoding without the
     agent (doors' state live here), grids[OBS] the same with the agent drawn
     in, kept up to date cell by cell rather than recomputed (two cells change
-    per step at most); state[:, OPEN_DOORS] follows the toggles (reading
-    it from the cells would cost the task ~0.8 µs a step over 64 mazes).
+    per step at most); state[:, OPEN_DOORS] follows the toggles (the task
+    keys its cache on it; reading it from the cells would cost every step).
     flags bool[2, N]: terminated, truncated. On return
     ended[i] = terminated[i] or truncated[i]. Returns (the index of the first
     unknown action, checked before any maze moves, or -1; the number of mazes
-    that ended). One call does what five numpy calls would (~0.5 µs each, while
-    the step itself is ~1.5 µs per 64 mazes); each array argument costs ~60 ns
-    of dispatch, hence the packed grids, state and flags.
+    that ended). One call does what five numpy calls would, each costing about
+    as much as the step itself; each array argument costs dispatch time, hence
+    the packed grids, state and flags.
     """
     cells, obs = grids[CELLS], grids[OBS]
     terminated, truncated = flags[TERMINATED], flags[TRUNCATED]
@@ -169,8 +169,8 @@ def _load_mazes(cells, obs, state, door_pos, envs, which, start_obs, start, door
     doors int64[K, MAX_DOORS, 2].
     """
     # Flat rows and a plain loop: numba's `obs[i] = start_obs[m]` (a generic strided copy with an
-    # overlap check) or nested loops take ~1.5 µs per maze, this ~0.2; the sequence task loads
-    # ~0.6 mazes a step.
+    # overlap check) or nested loops are several times slower, and the sequence task loads a maze
+    # on most steps.
     size = obs.shape[1] * obs.shape[2] * obs.shape[3]
     flat_obs, flat_cells = obs.reshape(obs.shape[0], size), cells.reshape(cells.shape[0], size)
     flat_start = start_obs.reshape(start_obs.shape[0], size)
@@ -192,7 +192,7 @@ def _load_mazes(cells, obs, state, door_pos, envs, which, start_obs, start, door
 
 @numba.njit(cache=True)
 def _encode_layout(enc, rooms, doors, door_colors, goal_x, goal_y, sx, sy, sd):
-    """`MazeLayout.encode()` into enc uint8[W, W, 3] (~1 µs; `encode()` takes ~35 µs).
+    """`MazeLayout.encode()` into enc uint8[W, W, 3], in a fraction of `encode()`'s time.
 
     Every cell a wall, then the rooms' interiors floor, the doors closed, the
     goal, the agent; tests/test_batched.py holds it equal to `encode()`.

@@ -1,8 +1,8 @@
-"""`generate_layout` as a numba kernel: the same mazes from the same generator, ~30x faster.
+"""`generate_layout` as a numba kernel: the same mazes from the same generator, many times faster.
 
-The batched env draws a maze at every autoreset; `maze.generate_layout` costs
-~100 µs there, nearly all of it numpy's per-call overhead on its dozen small
-draws. `draw_layout` makes the same draws, in the same order, from the same
+The batched env draws a maze at every autoreset; `maze.generate_layout`'s time
+there is nearly all numpy's per-call overhead on its dozen small draws.
+`draw_layout` makes the same draws, in the same order, from the same
 bit generator: it calls the generator's own C `next_uint32` through the
 pointers numpy publishes (`bit_generator.ctypes`), so the generator's state,
 its 32-bit half-word buffer included, moves exactly as under numpy, and it
@@ -11,8 +11,8 @@ turns those words into integers with numpy's algorithms:
     choice(n, k, replace=False)   Floyd's sampling, then a Fisher–Yates shuffle of
                                the k picks with the same bounded draw (numpy's path
                                for populations ≤ 10 000)
-Not numba's own `np.random.Generator` support: it unboxes a generator in ~16 µs
-per call (three `ctypes.cast`s), and its `shuffle` draws by masked rejection,
+Not numba's own `np.random.Generator` support: it unboxes a generator on every
+call (three `ctypes.cast`s, slow), and its `shuffle` draws by masked rejection,
 where `choice` uses Lemire's method.
 
 `generate_layout` stays the readable reference (the minigrid env, the demos

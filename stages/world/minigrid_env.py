@@ -70,7 +70,7 @@ class RoomsMazeEnv(MiniGridEnv):
         # Walls, floor and goal never change in this world (pickup and drop find
         # nothing to take or drop), so the grid is encoded once per maze and only
         # the doors are re-encoded per step: `Grid.encode()` over all cells would
-        # cost ~1 ms per step on a 16×16 grid.
+        # dominate the step.
         self._static_obs = self.grid.encode()
         self._doors = [(int(x), int(y), self.grid.get(int(x), int(y))) for x, y in self.layout.doors]
 

@@ -2,7 +2,7 @@
 
 Each distinct cell code (object, colour, state) of the observations is drawn
 once by `minigrid.core.grid.Grid.render_tile`; frames are then assembled from
-those tiles by array indexing, ~100× faster than rendering the env per frame.
+those tiles by array indexing, far faster than rendering the env per frame.
 An observation does not show what lies under the agent, so the agent is drawn
 on an empty tile (minigrid would draw an open door under it).
 """
