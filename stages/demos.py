@@ -32,7 +32,7 @@ from stages.records import Frames, write_frames, write_mazes, write_mcap
 from stages.world import env_id
 from stages.world.render import png, render_frames
 
-MAZES_PER_TASK = 100  # mazes a worker process handles per task
+MAZES_PER_CHUNK = 100  # mazes a worker process handles per call
 
 
 class DemoError(RuntimeError):
@@ -104,20 +104,20 @@ def generate_demos(
     dataset: DatasetParams, demos: DemosParams, workers: int = 1, progress: bool = False
 ) -> list[MazeDemo]:
     """Demos of mazes 0 … dataset.mazes − 1, in order. Output does not depend on `workers`."""
-    tasks = [
-        (dataset, demos, s, min(s + MAZES_PER_TASK, dataset.mazes)) for s in range(0, dataset.mazes, MAZES_PER_TASK)
+    chunks = [
+        (dataset, demos, s, min(s + MAZES_PER_CHUNK, dataset.mazes)) for s in range(0, dataset.mazes, MAZES_PER_CHUNK)
     ]
     bar = tqdm(total=dataset.mazes, desc="demos", unit="maze", disable=not progress)
     result: list[MazeDemo] = []
-    if workers <= 1 or len(tasks) == 1:
-        for t in tasks:
+    if workers <= 1 or len(chunks) == 1:
+        for t in chunks:
             result += _demonstrate_range(t)
             bar.update(t[3] - t[2])
     else:
         MazeSolver.warm_up()  # compile once here; the forked workers inherit it
         with multiprocessing.get_context("fork").Pool(workers) as pool:
-            for t, chunk in zip(tasks, pool.imap(_demonstrate_range, tasks)):
-                result += chunk
+            for t, demos_of_t in zip(chunks, pool.imap(_demonstrate_range, chunks)):
+                result += demos_of_t
                 bar.update(t[3] - t[2])
     bar.close()
     return result

@@ -10,7 +10,7 @@ across mazes, beside the pairs stage's oracle and the paper's Table 1.
 
 Writes `data/encoders/<dataset>/tdc.safetensors` (stages/encoders/files.py) and
 `reports/encoders/<dataset>/tdc/{metrics.json, curves.tsv, confusion.png}`.
-An interrupted run resumes from `data/encoders/<dataset>/.tdc.ckpt`.
+An interrupted run resumes from `data/encoders/<dataset>/.tdc.resume`.
 """
 
 from __future__ import annotations
@@ -29,14 +29,14 @@ from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
 from stages.encoders.report import confusion, confusion_png, recipe_differences, write_curves
-from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
+from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
 from stages.paths import DatasetPaths
 from stages.records import PairSplit
 
 
-class PairTask:
+class PairObjective:
     """Classify the time-difference bucket of frame pairs; samples are rows of the pair splits."""
 
     name, unit = "tdc", "pair"
@@ -129,13 +129,13 @@ def run_tdc(
     )
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
-    task = PairTask(data, runtime, params.eval_batch_size)
+    objective = PairObjective(data, runtime, params.eval_batch_size)
     key = run_fingerprint(params, runtime, cfg.to_dict(), buckets, data.digest())
-    checkpoint = checkpoint_path(out_path)
-    state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
+    resume = resume_path(out_path)
+    state = fit(model, objective, params, runtime, resume, key, progress, on_epoch_end)
 
     with torch.inference_mode(), runtime.autocast():
-        pred, test_loss = task.predict(model, "test")
+        pred, test_loss = objective.predict(model, "test")
     test = {"loss": round(test_loss, 4), **test_metrics(pred, data.pairs["test"], labels)}
     oracle = read_oracle(pairs_report)
     metrics = {
@@ -166,7 +166,7 @@ def run_tdc(
     title = f"TDC test confusion, {dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}: acc {test['accuracy']:.1%}"
     confusion_png(report_dir / "confusion.png", confusion(data.pairs["test"].bucket, pred, len(labels)), labels, title)
     write_json(report_dir / "metrics.json", metrics)
-    checkpoint.unlink(missing_ok=True)  # the run is complete; nothing to resume
+    resume.unlink(missing_ok=True)  # the run is complete; nothing to resume
     return metrics
 
 

@@ -11,7 +11,7 @@ mean is the VAE embedding. Samples are the frames the pairs of each split touch
 
 Writes `data/encoders/<dataset>/vae.safetensors` (stages/encoders/files.py) and
 `reports/encoders/<dataset>/vae/{metrics.json, curves.tsv, reconstructions.png}`.
-An interrupted run resumes from `data/encoders/<dataset>/.vae.ckpt`.
+An interrupted run resumes from `data/encoders/<dataset>/.vae.resume`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
 from stages.encoders.report import write_curves
-from stages.encoders.train import Runtime, checkpoint_path, fit, resolve_runtime, run_fingerprint
+from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli
 from stages.params import DatasetParams, VaeParams, load_params, stage_parser
 from stages.paths import DatasetPaths
@@ -57,7 +57,7 @@ def kl_weight(epoch: int, warmup_epochs: int) -> float:
     return min(1.0, epoch / (warmup_epochs + 1))
 
 
-class FrameTask:
+class FrameObjective:
     """Reconstruct single frames; samples are the frames of each split."""
 
     name, unit = "vae", "frame"
@@ -114,15 +114,15 @@ class FrameTask:
         return -metrics["loss"]
 
 
-def reconstruction_png(path: Path, model, task: FrameTask, n: int = 8, tile_px: int = 8) -> None:
+def reconstruction_png(path: Path, model, objective: FrameObjective, n: int = 8, tile_px: int = 8) -> None:
     """Top row: n test frames; bottom row: the decoding of their latent means."""
     from PIL import Image
 
     from stages.world.render import render_frames
 
-    frames = task.splits["test"]
+    frames = objective.splits["test"]
     pick = frames[torch.linspace(0, len(frames) - 1, min(n, len(frames))).long()]
-    x = task.obs[pick]
+    x = objective.obs[pick]
     with torch.inference_mode():
         logits = model.decode(model.embed(x))
     recon = torch.stack([lg.argmax(1) for lg in logits], -1).to(torch.uint8)
@@ -155,13 +155,13 @@ def run_vae(
     )
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
-    task = FrameTask(data, runtime, params.eval_batch_size, params.kl_warmup_epochs, params.agent_weight)
+    objective = FrameObjective(data, runtime, params.eval_batch_size, params.kl_warmup_epochs, params.agent_weight)
     key = run_fingerprint(params, runtime, cfg.to_dict(), data.digest())
-    checkpoint = checkpoint_path(out_path)
-    state = fit(model, task, params, runtime, checkpoint, key, progress, on_epoch_end)
+    resume = resume_path(out_path)
+    state = fit(model, objective, params, runtime, resume, key, progress, on_epoch_end)
 
     with torch.inference_mode(), runtime.autocast():
-        test = task.evaluate(model, "test")
+        test = objective.evaluate(model, "test")
     cells = dataset.grid_size**2 * 3
     metrics = {
         "dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes},
@@ -180,7 +180,7 @@ def run_vae(
         "best_epoch": state.best_epoch,
         "epochs_run": state.epoch,
         "stopped_early": state.epoch < params.epochs,
-        "train_frames": task.train_size,
+        "train_frames": objective.train_size,
         "train_frames_seen": state.samples,
         "network": cfg.to_dict(),
         "differences_from_public_code": ["the public code has no VAE; trunk as the TDC's"] + PAPER_CODE_DIFFERENCES[:2],
@@ -204,9 +204,9 @@ def run_vae(
     save_encoder(out_path, model, cfg, info)
     report_dir.mkdir(parents=True, exist_ok=True)
     write_curves(report_dir / "curves.tsv", state.history)
-    reconstruction_png(report_dir / "reconstructions.png", model, task)
+    reconstruction_png(report_dir / "reconstructions.png", model, objective)
     write_json(report_dir / "metrics.json", metrics)
-    checkpoint.unlink(missing_ok=True)
+    resume.unlink(missing_ok=True)
     return metrics
 
 

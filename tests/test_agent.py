@@ -52,7 +52,7 @@ def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
     m = train(world, tmp_path, reward)
     out = tmp_path / reward
     assert (out / "model.zip").stat().st_size > 0
-    assert not (out / ".checkpoint.zip").exists() and not (out / ".checkpoint.json").exists()
+    assert not (out / ".resume.zip").exists() and not (out / ".resume.json").exists()
     assert {p.name for p in (out / "rep").iterdir()} == {"metrics.json", "curves.tsv", "curves.png"}
     lines = (out / "rep/curves.tsv").read_text().splitlines()
     assert lines[0].split("\t")[0] == "timesteps" and len(lines) == 1 + 256 // 64
@@ -151,8 +151,8 @@ def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, mo
     with pytest.raises(KeyboardInterrupt):
         train(world, tmp_path, "tdc")
     out = tmp_path / "tdc"
-    assert (out / ".checkpoint.zip").exists() and not (out / "model.zip").exists()
-    saved = json.loads((out / ".checkpoint.json").read_text())["rows"]
+    assert (out / ".resume.zip").exists() and not (out / "model.zip").exists()
+    saved = json.loads((out / ".resume.json").read_text())["rows"]
     monkeypatch.undo()
     m = train(world, tmp_path, "tdc")
     assert m["timesteps"] == 256
@@ -160,7 +160,7 @@ def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, mo
     assert [int(r[0]) for r in rows] == [64, 128, 192, 256]  # two rollouts from the checkpoint, two resumed
     # The first two rows are the checkpoint's, timing included (a fresh start would time them anew).
     assert [float(r[-1]) for r in rows[:2]] == [r["steps_per_second"] for r in saved]
-    assert not (out / ".checkpoint.zip").exists()
+    assert not (out / ".resume.zip").exists()
 
 
 def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatch):

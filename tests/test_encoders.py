@@ -162,7 +162,7 @@ def test_tdc_stage(videos, tmp_path):
     assert set(m["test"]["per_bucket"]) == {"0", "1", "2", "3-4", "5-10"}
     assert m["oracle_test"]["all"] is not None and m["epochs_run"] == 2
     assert len((rep / "curves.tsv").read_text().splitlines()) == 1 + 2
-    assert not out.with_name(".tdc.ckpt").exists()  # removed once the run completes
+    assert not out.with_name(".tdc.resume").exists()  # removed once the run completes
     # Embeddings of the saved file: shape, eval-mode determinism, independent of the batching.
     frames = read_frames(videos[8][1]).obs
     enc = load_encoder(out)
@@ -206,7 +206,7 @@ def test_same_seed_same_weights_and_resume(videos, tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         tdc(videos, tmp_path / "d", on_epoch_end=stop)
-    ckpt = tmp_path / "d" / "enc" / ".tdc.ckpt"
+    ckpt = tmp_path / "d" / "enc" / ".tdc.resume"
     assert ckpt.exists() and not (tmp_path / "d" / "enc" / "tdc.safetensors").exists()
     seen = []
     tdc(videos, tmp_path / "d", on_epoch_end=lambda e, row: seen.append(e))

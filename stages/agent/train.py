@@ -11,8 +11,8 @@ One run per dataset × reward:
 Writes `data/agents/<dataset>/<reward>/model.zip` (stable-baselines3's format;
 `model.maze_run` holds the dataset, reward and checkpoint_every) and
 `reports/agents/<dataset>/<reward>/{metrics.json, curves.tsv, curves.png}`. Every
-`agent.save_every` rollouts a checkpoint goes beside the model (`.checkpoint.zip`
-and `.checkpoint.json`, with the curves so far): an interrupted run resumes there,
+`agent.save_every` rollouts a resume file goes beside the model (`.resume.zip`
+and `.resume.json`, with the curves so far): an interrupted run resumes there,
 its timestep count and curves continuing. Same params → same curves on the same
 machine and thread count, but for the timing columns; a resumed run restarts its
 episodes at maze 0 and its random streams, so it is not step for step the run it
@@ -188,7 +188,7 @@ class PhaseTimer(BaseCallback):
 
 
 class TrainingLog(PhaseTimer):
-    """Episode-end figures → one curve row per rollout; the progress bar; checkpoints between rollouts."""
+    """Episode-end figures → one curve row per rollout; the progress bar; resume files between rollouts."""
 
     def __init__(self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1):
         super().__init__(update_threads)
@@ -312,7 +312,7 @@ def run_agent(
     torch.set_num_threads(threads)  # the checkpoints' embedding too
     env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path)
     mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
-    # What a checkpoint must match to be resumed: every input that changes the run.
+    # What a resume file must match to be resumed from: every input that changes the run.
     key = fingerprint(
         {
             "dataset": dataset.model_dump(), "reward": reward, "checkpoint_every": checkpoint_every,
@@ -321,17 +321,17 @@ def run_agent(
             "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
         }
     )  # fmt: skip
-    ckpt_zip, ckpt_json = model_path.with_name(".checkpoint.zip"), model_path.with_name(".checkpoint.json")
+    resume_zip, resume_json = model_path.with_name(".resume.zip"), model_path.with_name(".resume.json")
     rows: list[dict] = []
     spent = {"rollout_seconds": 0.0, "update_seconds": 0.0, "train_seconds": 0.0}
     model = None
-    if ckpt_zip.exists() and ckpt_json.exists():
-        state = json.loads(ckpt_json.read_text())
+    if resume_zip.exists() and resume_json.exists():
+        state = json.loads(resume_json.read_text())
         if state.get("fingerprint") == key:
-            model = PPO.load(ckpt_zip, env=env, device=params.device)
+            model = PPO.load(resume_zip, env=env, device=params.device)
             rows, spent = state["rows"], state["spent"]
             if progress:
-                print(f"resuming from {ckpt_zip} at {model.num_timesteps:,} steps")
+                print(f"resuming from {resume_zip} at {model.num_timesteps:,} steps")
     if model is None:
         model = make_ppo(env, params)
     model.maze_run = {"dataset": dataset_name, "grid_size": dataset.grid_size, "reward": reward,
@@ -340,16 +340,16 @@ def run_agent(
 
     t_train = time.perf_counter()
 
-    def save_checkpoint():
+    def save_resume():
         elapsed = {
             "rollout_seconds": spent["rollout_seconds"] + log.rollout_seconds,
             "update_seconds": spent["update_seconds"] + log.update_seconds,
             "train_seconds": spent["train_seconds"] + time.perf_counter() - t_train,
         }
-        save_model(model, ckpt_zip)
-        write_json(ckpt_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
+        save_model(model, resume_zip)
+        write_json(resume_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
 
-    log = TrainingLog(rows, params.total_timesteps, params.save_every, save_checkpoint, progress, threads)
+    log = TrainingLog(rows, params.total_timesteps, params.save_every, save_resume, progress, threads)
     remaining = params.total_timesteps - model.num_timesteps
     if remaining > 0:
         model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
@@ -372,8 +372,8 @@ def run_agent(
         "update_threads": threads,
     }
     write_json(report_dir / "metrics.json", metrics)
-    ckpt_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
-    ckpt_json.unlink(missing_ok=True)
+    resume_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
+    resume_json.unlink(missing_ok=True)
     return metrics
 
 

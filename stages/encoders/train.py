@@ -1,9 +1,9 @@
-"""The training loop both encoders share: runtime choice, epochs, checkpoints, early stopping.
+"""The training loop both encoders share: runtime choice, epochs, resume files, early stopping.
 
 Data lives in memory as tensors on the training device (frames once as
 uint8[F, W, W, 3], samples as index arrays); a batch is gathered by indexing, so
 there is no data loader and no copy per sample. The batch order of epoch e is a
-function of (seed, e) alone, and every epoch ends with a checkpoint holding the
+function of (seed, e) alone, and every epoch ends with a resume file holding the
 model, the optimiser and the early-stopping state: an interrupted run resumed
 from it gives the same weights as an uninterrupted one.
 """
@@ -120,7 +120,7 @@ def resolve_runtime(params: EncoderParams, grid_size: int, plain: bool = False) 
 # ---------------------------------------------------------------- tasks
 
 
-class Task(Protocol):
+class Objective(Protocol):
     """What `fit` trains: a self-supervised objective over in-memory samples."""
 
     name: str  # "tdc" or "vae"
@@ -162,7 +162,7 @@ def epoch_order(seed: int, epoch: int, n: int, size: int) -> np.ndarray:
 
 @dataclass
 class FitState:
-    """Everything a checkpoint holds besides the weights and the optimiser."""
+    """Everything a resume file holds besides the weights and the optimiser."""
 
     epoch: int = 0  # epochs completed
     history: list[dict] = field(default_factory=list)
@@ -179,7 +179,7 @@ RESUMABLE_PARAMS = ("eval_batch_size", "threads", "epochs", "patience")
 
 
 def run_fingerprint(params: EncoderParams, runtime: Runtime, *parts) -> str:
-    """What a checkpoint must match to be resumed: the training params (but RESUMABLE_PARAMS; the
+    """What a resume file must match to be resumed from: the training params (but RESUMABLE_PARAMS; the
     epochs count where the learning rate's schedule spans them), `parts` (network config, data
     digest, ...) and the precision."""
     resumable = [k for k in RESUMABLE_PARAMS if not (k == "epochs" and params.schedule != "constant")]
@@ -187,12 +187,12 @@ def run_fingerprint(params: EncoderParams, runtime: Runtime, *parts) -> str:
     return fingerprint(train_params, *parts, runtime.describe()["precision"])
 
 
-def checkpoint_path(out_path: Path) -> Path:
-    """Where the stage writing `out_path` keeps its per-epoch checkpoint: `.<stem>.ckpt` beside it."""
-    return out_path.with_name(f".{out_path.stem}.ckpt")
+def resume_path(out_path: Path) -> Path:
+    """Where the stage writing `out_path` keeps its per-epoch resume file: `.<stem>.resume` beside it."""
+    return out_path.with_name(f".{out_path.stem}.resume")
 
 
-def save_checkpoint(path: Path, fingerprint: str, model, optimizer, best_state, state: FitState) -> None:
+def save_resume(path: Path, fingerprint: str, model, optimizer, best_state, state: FitState) -> None:
     with atomic_path(path) as tmp:
         torch.save(
             {
@@ -206,59 +206,59 @@ def save_checkpoint(path: Path, fingerprint: str, model, optimizer, best_state, 
         )
 
 
-def load_checkpoint(path: Path, fingerprint: str) -> dict | None:
-    """The checkpoint at `path` if it belongs to this very run (same params and data), else None."""
+def load_resume(path: Path, fingerprint: str) -> dict | None:
+    """The resume file at `path` if it belongs to this very run (same params and data), else None."""
     if not path.exists():
         return None
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a checkpoint is a cache: a broken one is discarded, not fatal
-        print(f"{path}: unreadable checkpoint ignored ({type(e).__name__}: {e})")
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a resume file is a cache: a broken one is discarded, not fatal
+        print(f"{path}: unreadable resume file ignored ({type(e).__name__}: {e})")
         return None
-    if not isinstance(ckpt, dict) or ckpt.get("fingerprint") != fingerprint:
-        print(f"{path}: checkpoint of other params or data ignored; starting afresh")
+    if not isinstance(saved, dict) or saved.get("fingerprint") != fingerprint:
+        print(f"{path}: resume file of other params or data ignored; starting afresh")
         return None
-    return ckpt
+    return saved
 
 
 def fit(
     model: torch.nn.Module,
-    task: Task,
+    objective: Objective,
     params: EncoderParams,
     runtime: Runtime,
-    checkpoint: Path | None = None,
+    resume: Path | None = None,
     fingerprint: str = "",
     progress: bool = False,
     on_epoch_end: Callable[[int, dict], None] | None = None,
 ) -> FitState:
-    """Train `model` on `task`; leave it holding the weights of its best validation epoch.
+    """Train `model` on `objective`; leave it holding the weights of its best validation epoch.
 
-    Resumes from `checkpoint` when it holds an earlier run with the same
+    Resumes from `resume` when it holds an earlier run with the same
     `fingerprint`, and writes one there after every epoch. Early stopping:
     after `params.patience` epochs without a better validation score.
     """
     opt_kwargs = {"fused": True} if runtime.fused_adam else {}
     optimizer = torch.optim.Adam(model.parameters(), lr=params.lr, **opt_kwargs)
     state, best_state = FitState(), None
-    ckpt = load_checkpoint(checkpoint, fingerprint) if checkpoint else None
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        best_state, state = ckpt["best_state"], FitState(**ckpt["state"])
+    saved = load_resume(resume, fingerprint) if resume else None
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        best_state, state = saved["best_state"], FitState(**saved["state"])
         state.resumed_from = state.epoch
         if progress:
-            print(f"{checkpoint}: resuming after epoch {state.epoch}")
+            print(f"{resume}: resuming after epoch {state.epoch}")
     while state.epoch < params.epochs and state.bad_epochs < params.patience:
         epoch = state.epoch + 1
         t0 = time.perf_counter()
-        order = torch.from_numpy(epoch_order(params.seed, epoch, task.train_size, params.epoch_size))
+        order = torch.from_numpy(epoch_order(params.seed, epoch, objective.train_size, params.epoch_size))
         order = order.to(runtime.device)
         generator = torch.Generator(runtime.device).manual_seed(params.seed * 100_003 + epoch)
-        task.begin_epoch(epoch)
-        train = train_epoch(model, task, optimizer, runtime, order, params, generator, epoch, progress)
+        objective.begin_epoch(epoch)
+        train = train_epoch(model, objective, optimizer, runtime, order, params, generator, epoch, progress)
         model.eval()
         with torch.inference_mode(), runtime.autocast():
-            val = task.evaluate(model, "val")
+            val = objective.evaluate(model, "val")
         state.seconds += time.perf_counter() - t0
         state.samples += len(order)
         row = {
@@ -269,7 +269,7 @@ def fit(
             "val_acc": val["acc"],
         }
         state.history.append(row)
-        score = task.score(val)
+        score = objective.score(val)
         if score > state.best_score:
             state.best_score, state.best_epoch, state.bad_epochs = score, epoch, 0
             best_state = copy.deepcopy({k: v.detach().cpu() for k, v in model.state_dict().items()})
@@ -278,12 +278,12 @@ def fit(
         state.epoch = epoch
         if progress:
             print(
-                f"{task.name} epoch {epoch}/{params.epochs}: train loss {row['train_loss']:.4f} "
+                f"{objective.name} epoch {epoch}/{params.epochs}: train loss {row['train_loss']:.4f} "
                 f"acc {row['train_acc']:.4f} | val loss {row['val_loss']:.4f} acc {row['val_acc']:.4f} "
                 f"| {time.perf_counter() - t0:.0f} s"
             )
-        if checkpoint:
-            save_checkpoint(checkpoint, fingerprint, model, optimizer, best_state, state)
+        if resume:
+            save_resume(resume, fingerprint, model, optimizer, best_state, state)
         if on_epoch_end is not None:
             on_epoch_end(epoch, row)
     if best_state is not None:
@@ -315,7 +315,7 @@ def batch_starts(n: int, batch_size: int) -> list[int]:
 
 
 def train_epoch(
-    model, task: Task, optimizer, runtime: Runtime, order, params: EncoderParams, generator, epoch, progress
+    model, objective: Objective, optimizer, runtime: Runtime, order, params: EncoderParams, generator, epoch, progress
 ):
     model.train()
     batch_size = params.batch_size
@@ -324,14 +324,15 @@ def train_epoch(
     seen, n = 0, len(order)
     starts = batch_starts(n, batch_size)
     first, total = (epoch - 1) * len(starts), params.epochs * len(starts)  # every epoch has as many steps
-    bar = tqdm(total=n, desc=f"{task.name} epoch {epoch}", unit=task.unit, unit_scale=True, disable=not progress)
+    desc = f"{objective.name} epoch {epoch}"
+    bar = tqdm(total=n, desc=desc, unit=objective.unit, unit_scale=True, disable=not progress)
     for k, s in enumerate(starts):
         idx = order[s : starts[k + 1] if k + 1 < len(starts) else n]
         if params.schedule != "constant":
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(params, first + k, total)
         with runtime.autocast():
-            loss, hits = task.train_loss(model, idx, generator)
+            loss, hits = objective.train_loss(model, idx, generator)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -109,8 +109,8 @@ MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS = range(6)
 #: maze's goal) and truncated (unused: the task has its own time limit), as `_step_mazes` fills
 #: the first two; and the envs whose episode ended last step (the next one restarts them).
 GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
-#: A step's fresh outputs, packed (each array argument costs dispatch time): rows of
-#: float64[2, N], int64[5, N] and bool[3, N].
+#: A step's fresh outputs, packed (each array argument costs dispatch time): the rows of
+#: `scores` float64[2, N], `counts` int64[5, N] and `endings` bool[3, N].
 REWARD, MEAN_STEPS = range(2)
 MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS = range(5)
 OUT_TERMINATED, OUT_TRUNCATED, OUT_ENDED = range(3)
@@ -184,10 +184,10 @@ def pays(embedding, checkpoint, tau2):
 @numba.njit(cache=True)
 def _settle(
     episode, flags, state, visit, table, rows, store, checkpoint_emb, first_checkpoint,
-    num_mazes, tau2, time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs, tabulated,
+    num_mazes, tau2, time_limit, goal_pay, embedding, scores, counts, endings, loads, goal_obs, tabulated,
 ):  # fmt: skip
     """Rewards, pointers, hand-overs, time limit, infos and episode-end figures of one step, into the
-    rows of out_f, out_i, out_b; flags[RESTART, i] is set where env i's episode ends now (the next
+    rows of scores, counts, endings; flags[RESTART, i] is set where env i's episode ends now (the next
     step restarts it). Returns (how many mazes to load: loads[0, :k] gets maze loads[1, :k]; how many
     of those loads are of mazes not `tabulated` yet; how many episodes ended)."""
     num_checkpoints = checkpoint_emb.shape[0] - 1  # its last row is the zero "goal" past the end
@@ -236,8 +236,8 @@ def _settle(
             episode[i, IDLE] = 0 if progress else episode[i, IDLE] + 1
             trunc = not term and episode[i, IDLE] >= time_limit
         done = term or trunc
-        out_f[REWARD, i] = r
-        out_b[OUT_TERMINATED, i], out_b[OUT_TRUNCATED, i], out_b[OUT_ENDED, i] = term, trunc, done
+        scores[REWARD, i] = r
+        endings[OUT_TERMINATED, i], endings[OUT_TRUNCATED, i], endings[OUT_ENDED, i] = term, trunc, done
         flags[RESTART, i] = done
         ends += done
         if embedding:  # a plain loop: numba's row assignment checks for overlap, far slower
@@ -245,26 +245,26 @@ def _settle(
             for c in range(goal_obs.shape[1]):
                 goal_obs[i, c] = checkpoint_emb[p, c]
         solved = episode[i, SOLVED]
-        out_i[MAZES_SOLVED, i] = solved if done else 0
-        out_i[MAX_CHECKPOINT, i] = episode[i, LAST_PAID] if done else -1
-        out_f[MEAN_STEPS, i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
-        out_i[INFO_MAZE, i], out_i[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
-        out_i[INFO_MAZE_STEPS, i] = 0 if loaded else state[i, STEP_COUNT]  # a loaded maze starts at step 0
+        counts[MAZES_SOLVED, i] = solved if done else 0
+        counts[MAX_CHECKPOINT, i] = episode[i, LAST_PAID] if done else -1
+        scores[MEAN_STEPS, i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
+        counts[INFO_MAZE, i], counts[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
+        counts[INFO_MAZE_STEPS, i] = 0 if loaded else state[i, STEP_COUNT]  # a loaded maze starts at step 0
     return k, fresh, ends
 
 
 @depends_on(_settle, _load_mazes)
 @numba.njit(cache=True)
 def _finish(
-    table, rows, store, out_f, out_i, out_b, goal_obs, grid,
+    table, rows, store, scores, counts, endings, goal_obs, grid,
     grids, state, door_pos, episode, flags, visit, miss_keys, miss_frames, loads, tabulated, start, start_obs,
     maze_doors, first_checkpoint, checkpoint_emb, num_mazes, tau2, time_limit, goal_pay, embedding,
 ):  # fmt: skip
     """`_settle`, the maze loads it asks for (after `_visit` read the old mazes' frames), and the
-    observation into `grid`; returns `_settle`'s three counts. The arguments are `_step`'s."""
+    observation into `grid`; returns `_settle`'s three numbers. The arguments are `_step`'s."""
     k, fresh, ends = _settle(
         episode, flags, state, visit, table, rows, store, checkpoint_emb, first_checkpoint, num_mazes, tau2,
-        time_limit, goal_pay, embedding, out_f, out_i, out_b, loads, goal_obs, tabulated,
+        time_limit, goal_pay, embedding, scores, counts, endings, loads, goal_obs, tabulated,
     )  # fmt: skip
     if k:  # maze hand-overs and restarts
         _load_mazes(grids[CELLS], grids[OBS], state, door_pos, loads[0, :k], loads[1, :k], start_obs, start, maze_doors)
@@ -277,7 +277,7 @@ def _finish(
 @depends_on(_step_mazes, _visit, _finish)
 @numba.njit(cache=True)
 def _step(
-    actions, table, rows, store, out_f, out_i, out_b, goal_obs, grid,
+    actions, table, rows, store, scores, counts, endings, goal_obs, grid,
     grids, state, door_pos, episode, flags, visit, miss_keys, miss_frames, loads, tabulated, start, start_obs,
     maze_doors, first_checkpoint, checkpoint_emb, num_mazes, tau2, time_limit, goal_pay, embedding,
 ):  # fmt: skip
@@ -286,13 +286,13 @@ def _step(
 
     Returns (the index of the first unknown action, or -1: then nothing moved; how many states
     `_visit` queued for the encoder: then Python encodes them and calls `_finish`; else `_finish`'s
-    three counts).
+    three numbers).
     """
     # Envs restarting their episode stand still. `_step_mazes` sets the ended flags in its `ended`
     # argument: a copy, so that flags[RESTART] stays the mask.
     ended = flags[RESTART].copy()
     # minigrid's reward goes to the reward row, which `_settle` then fills with the task's.
-    bad, _ = _step_mazes(grids, state, door_pos, actions, ended, NO_TRUNCATION, out_f[REWARD], flags[:2])
+    bad, _ = _step_mazes(grids, state, door_pos, actions, ended, NO_TRUNCATION, scores[REWARD], flags[:2])
     if bad >= 0:
         return bad, 0, 0, 0, 0
     if embedding:
@@ -300,7 +300,7 @@ def _step(
         if misses:
             return -1, misses, 0, 0, 0
     k, fresh, ends = _finish(
-        table, rows, store, out_f, out_i, out_b, goal_obs, grid,
+        table, rows, store, scores, counts, endings, goal_obs, grid,
         grids, state, door_pos, episode, flags, visit, miss_keys, miss_frames, loads, tabulated, start, start_obs,
         maze_doors, first_checkpoint, checkpoint_emb, num_mazes, tau2, time_limit, goal_pay, embedding,
     )  # fmt: skip
@@ -539,20 +539,20 @@ class MazeSequenceEnv(VectorEnv):
             for s in range(0, len(keys), TABLE_BATCH):
                 self.cache.insert_new(keys[s : s + TABLE_BATCH], frames[s : s + TABLE_BATCH])
 
-    def _infos(self, out_i: np.ndarray | None = None, out_f=None, out_b=None) -> dict[str, Any]:
+    def _infos(self, counts: np.ndarray | None = None, scores=None, endings=None) -> dict[str, Any]:
         """The step's info dict from `_settle`'s outputs (None: after a reset, from the state)."""
         every = self._all
-        if out_i is None:
+        if counts is None:
             maze, checkpoint, steps = self.maze.copy(), self.last_paid.copy(), self.batch.step_count.copy()
         else:
-            maze, checkpoint, steps = out_i[INFO_MAZE], out_i[INFO_CHECKPOINT], out_i[INFO_MAZE_STEPS]
+            maze, checkpoint, steps = counts[INFO_MAZE], counts[INFO_CHECKPOINT], counts[INFO_MAZE_STEPS]
         info = {"maze": maze, "_maze": every, "checkpoint": checkpoint, "_checkpoint": every}
         info["maze_steps"], info["_maze_steps"] = steps, every
-        if out_b is not None and self._num_ended:
-            done = out_b[OUT_ENDED]
-            info["mazes_solved"], info["_mazes_solved"] = out_i[MAZES_SOLVED], done
-            info["max_checkpoint"], info["_max_checkpoint"] = out_i[MAX_CHECKPOINT], done
-            info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = out_f[MEAN_STEPS], done
+        if endings is not None and self._num_ended:
+            done = endings[OUT_ENDED]
+            info["mazes_solved"], info["_mazes_solved"] = counts[MAZES_SOLVED], done
+            info["max_checkpoint"], info["_max_checkpoint"] = counts[MAX_CHECKPOINT], done
+            info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = scores[MEAN_STEPS], done
         return info
 
     # ------------------------------------------------------------ gymnasium API
@@ -580,20 +580,21 @@ class MazeSequenceEnv(VectorEnv):
         actions = as_actions(actions, self.num_envs)
         n, c, embedding = self.num_envs, self.cache, self._embedding
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
-        out_f, out_i, out_b = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
+        scores, counts, endings = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
         grid = np.empty(self._grid_shape, np.uint8)
         goal = np.empty(self._goal_shape, np.float32) if embedding else self._no_goal
         bad, misses, loads, fresh, self._num_ended = _step(
-            actions, c.keys, c.rows, c.store, out_f, out_i, out_b, goal, grid, *self._kernel_args
+            actions, c.keys, c.rows, c.store, scores, counts, endings, goal, grid, *self._kernel_args
         )
         if bad >= 0:
             raise unknown_action(actions, bad)
         if misses:  # one encoder call per step at most, only for states never seen (and their twins)
             c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])  # may grow c's arrays
             loads, fresh, self._num_ended = _finish(
-                c.keys, c.rows, c.store, out_f, out_i, out_b, goal, grid, *self._kernel_args
+                c.keys, c.rows, c.store, scores, counts, endings, goal, grid, *self._kernel_args
             )
         if fresh:
             self._tabulate(self._loads[1, :loads])
         obs = {"grid": grid, "goal": goal} if embedding else {"grid": grid}
-        return obs, out_f[REWARD], out_b[OUT_TERMINATED], out_b[OUT_TRUNCATED], self._infos(out_i, out_f, out_b)
+        infos = self._infos(counts, scores, endings)
+        return obs, scores[REWARD], endings[OUT_TERMINATED], endings[OUT_TRUNCATED], infos
