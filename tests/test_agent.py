@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO
-from tiny import write_demos, write_encoder
+from tiny import write_encoder
 
 from stages.agent.train import REWARDS, TrainingLog, make_env, make_ppo, run_agent
 from stages.encoders import EncoderFileError
-from stages.params import AgentParams, DatasetParams, ParamsError, PolicyParams, TaskParams, parse_params
+from stages.params import AgentParams, ParamsError, PolicyParams, TaskParams, parse_params
 from stages.records import read_mazes
 from stages.task import MazeSequence
 
@@ -24,15 +24,11 @@ TASK = TaskParams(time_limit=20)
 
 
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    """Tiny demos of both grid sizes and untrained tiny encoders for each (tdc and vae)."""
+def world(demos_dirs, tmp_path_factory):
+    """The shared tiny demos of both grid sizes and untrained tiny encoders for each (tdc and vae)."""
     root = tmp_path_factory.mktemp("agent")
     out = {}
-    for size, ds in {
-        8: DatasetParams(grid_size=8, mazes=6, min_rooms=1, max_rooms=2, seed=7),
-        16: DatasetParams(grid_size=16, mazes=3, min_rooms=3, max_rooms=6, seed=9),
-    }.items():
-        demos = write_demos(root, f"demos{size}", ds)
+    for size, (ds, demos) in demos_dirs.items():
         encoders = {
             kind: write_encoder(root / f"{kind}{size}.pt", kind, size, dim) for kind, dim in (("tdc", 8), ("vae", 4))
         }

@@ -158,7 +158,11 @@ def test_tdc_stage(videos, tmp_path):
     m, out = tdc(videos, tmp_path, progress=False)
     rep = tmp_path / "rep" / "tdc"
     assert {p.name for p in rep.iterdir()} == {"metrics.json", "curves.tsv", "confusion.png"}
-    assert m["test"]["pairs"] == PAIRS.sizes.test and 0 <= m["test"]["accuracy"] <= 1
+    t = m["test"]
+    assert t["pairs"] == PAIRS.sizes.test and 0 < t["cross_maze_pairs"] < t["pairs"]
+    # The figures agree: overall accuracy is the pair-weighted mean of within- and cross-maze accuracy.
+    cross = t["cross_maze_pairs"] / t["pairs"]
+    assert t["accuracy"] == pytest.approx((1 - cross) * t["within_maze"] + cross * t["cross_maze"], abs=2e-4)
     assert set(m["test"]["per_bucket"]) == {"0", "1", "2", "3-4", "5-10"}
     assert m["oracle_test"]["all"] is not None and m["epochs_run"] == 2
     assert len((rep / "curves.tsv").read_text().splitlines()) == 1 + 2
@@ -220,12 +224,29 @@ def test_vae_stage(videos, tmp_path):
     out = tmp_path / "vae.pt"
     m = run_vae(ds, VAE, frames, pairs, out, tmp_path / "rep")
     assert {p.name for p in (tmp_path / "rep").iterdir()} == {"metrics.json", "curves.tsv", "reconstructions.png"}
-    assert m["test"]["reconstruction_loss"] > 0 and 0 <= m["test"]["cell_accuracy"] <= 1
-    assert 0 <= m["test"]["agent_accuracy"] <= 1
+    t = m["test"]
+    assert t["neg_elbo"] == pytest.approx(t["reconstruction_loss"] + t["kl"], abs=2e-4)  # −ELBO = recon. + KL
     curves = (tmp_path / "rep" / "curves.tsv").read_text().splitlines()
     assert curves[0].split("\t") == ["epoch", "train_loss", "train_acc", "val_loss", "val_acc"]
     z = embed(out, read_frames(frames).obs)
     assert z.shape[1] == 4 and np.isfinite(z).all()
+
+
+def test_a_few_epochs_teach_both_encoders(videos, tmp_path):
+    """The stages learn, not merely run: on a separable toy set (identical frames against frames 5-10
+    steps apart, all splits from one video) two TDC epochs score well above chance (0.5), and eight
+    VAE epochs at a high rate reconstruct the cells that an untrained decoder gets wrong (its loss
+    per cell and channel is ~1.9 nats, its cell accuracy ~0)."""
+    ds, frames, _, _ = videos[8]
+    toy = PAIRS.model_copy(update=dict(buckets=[[0], [5, 10]], split="video"))
+    run_pairs(ds, toy, frames, tmp_path / "toy", tmp_path / "toy.json")
+    out = tmp_path / "tdc.safetensors"
+    tdc_params = TDC.model_copy(update=dict(lr=1e-3, schedule="onecycle"))
+    t = run_tdc(ds, toy.buckets, tdc_params, frames, tmp_path / "toy", out, tmp_path / "tdc", tmp_path / "toy.json")
+    assert t["test"]["accuracy"] > 0.7 and t["test"]["loss"] < 0.6, t["test"]
+    vae_params = VAE.model_copy(update=dict(epochs=8, lr=1e-2, kl_warmup_epochs=0))
+    v = run_vae(ds, vae_params, frames, videos[8][2], tmp_path / "vae.safetensors", tmp_path / "vae")
+    assert v["test"]["cell_accuracy"] > 0.8 and v["test"]["reconstruction_loss_per_cell_channel"] < 0.6, v["test"]
 
 
 def test_an_encoder_file_is_the_same_bytes_in_any_process(tmp_path):

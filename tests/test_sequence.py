@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 from gymnasium.utils import seeding
-from tiny import write_demos
 
 from stages.expert import MazeSolver
 from stages.records import read_frames, read_mazes
@@ -14,18 +13,9 @@ from stages.world.maze import generate_layout
 
 
 @pytest.fixture(scope="module")
-def demo_dirs(tmp_path_factory):
-    """Tiny demos datasets of both grid sizes, built by the real demos stage."""
-    from stages.params import DatasetParams
-
-    root = tmp_path_factory.mktemp("demos")
-    return {
-        size: write_demos(root, str(size), ds)
-        for size, ds in {
-            8: DatasetParams(grid_size=8, mazes=6, min_rooms=1, max_rooms=2, seed=7),
-            16: DatasetParams(grid_size=16, mazes=3, min_rooms=3, max_rooms=6, seed=9),
-        }.items()
-    }
+def demo_dirs(demos_dirs):
+    """grid size → the shared tiny demos folder."""
+    return {size: path for size, (_, path) in demos_dirs.items()}
 
 
 class Projection:

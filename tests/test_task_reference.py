@@ -7,10 +7,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from task_reference import ReferenceTask
-from tiny import write_demos
 
 from stages.expert import MazeSolver
-from stages.params import DatasetParams
 from stages.records import read_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
 
@@ -22,16 +20,8 @@ def exact(frames):
 
 
 @pytest.fixture(scope="module")
-def worlds(tmp_path_factory):
-    root = tmp_path_factory.mktemp("reference")
-    out = {}
-    for size, ds in {
-        8: DatasetParams(grid_size=8, mazes=5, min_rooms=1, max_rooms=2, seed=21),
-        16: DatasetParams(grid_size=16, mazes=3, min_rooms=3, max_rooms=6, seed=22),
-    }.items():
-        demos = write_demos(root, str(size), ds)
-        out[size] = (demos, read_mazes(demos / "mazes.parquet"))
-    return out
+def worlds(demos_dirs):
+    return {size: (demos, read_mazes(demos / "mazes.parquet")) for size, (_, demos) in demos_dirs.items()}
 
 
 def expert_action(ref: ReferenceTask, rng) -> int:

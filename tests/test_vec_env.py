@@ -4,24 +4,20 @@ import gymnasium
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import PPO
 from stable_baselines3.common.env_checker import check_env
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor
 
+from stages.agent.train import make_ppo
 from stages.agent.vec_env import SB3VecEnv, SingleEnv
-from stages.demos import run_demos
-from stages.params import DatasetParams, DemosParams
+from stages.params import AgentParams, PolicyParams
+from stages.records import read_frames, read_mazes, select_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
 from stages.world.batched import BatchedRoomsMazeEnv
 
 
 @pytest.fixture(scope="module")
-def sequence(tmp_path_factory):
-    root = tmp_path_factory.mktemp("demos")
-    ds = DatasetParams(grid_size=8, mazes=4, min_rooms=1, max_rooms=2, seed=3)
-    run_demos(ds, DemosParams(image_mazes=0), root / "d", root / "d.json")
-    return MazeSequence.from_demos(root / "d", 8, 4)
+def sequence(demos_dirs):
+    return MazeSequence.from_demos(demos_dirs[8][1], 8, 4)
 
 
 def encoder(frames):
@@ -70,25 +66,39 @@ def test_sequence_task_infos_per_env(sequence):
     np.testing.assert_array_equal(obs["grid"][0], sequence.start_obs[0])
 
 
-class Flat(BaseFeaturesExtractor):
-    """Every key flattened and concatenated (SB3's default CNN wants images of 36x36 or more)."""
+def test_ppo_on_the_adapter_beats_a_random_policy(demos_dirs):
+    """The agent stage's PPO and policy net, through the adapter, on a toy task it must learn: the
+    longest tiny maze alone, paid at every frame of its expert video (an exact embedding: the frame's
+    codes), three idle steps allowed. 8 k steps lift the sampled policy's return well above chance."""
+    demos = demos_dirs[8][1]
+    frames, mazes = read_frames(demos / "frames.parquet"), read_mazes(demos / "mazes.parquet")
+    longest = int(np.argmax(mazes.expert_length.to_numpy()))
+    toy = MazeSequence.from_frames(*select_mazes(frames, mazes, [longest]), 8, 1, "the longest maze")
+    exact = lambda obs: obs.reshape(len(obs), -1).astype(np.float32)  # noqa: E731
+    env = VecMonitor(SB3VecEnv(MazeSequenceEnv(toy, 8, "embedding", exact, tau=0.5, time_limit=3)))
+    policy = PolicyParams(channels=[8, 16], hidden=32, goal_features=16, net_arch=[32])
+    model = make_ppo(env, AgentParams(n_envs=8, n_steps=64, n_minibatches=4, learning_rate=1e-3, policy=policy))
 
-    def __init__(self, space):
-        size = sum(int(np.prod(s.shape)) for s in space.spaces.values())
-        super().__init__(space, features_dim=size)
+    def mean_return(act, episodes=64):
+        env.seed(0)
+        obs, returns = env.reset(), []
+        while len(returns) < episodes:
+            obs, _, _, infos = env.step(act(obs))
+            returns += [info["episode"]["r"] for info in infos if "episode" in info]
+        return float(np.mean(returns))
 
-    def forward(self, obs):
-        return th.cat([v.flatten(1).float() for v in obs.values()], dim=1)
-
-
-def test_ppo_learns_a_few_steps_on_the_adapter(sequence):
-    vec = VecMonitor(SB3VecEnv(MazeSequenceEnv(sequence, 4, "embedding", encoder, time_limit=20)))
-    kwargs = {"features_extractor_class": Flat, "net_arch": [32]}
-    model = PPO(
-        "MultiInputPolicy", vec, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu", policy_kwargs=kwargs
-    )
-    model.learn(total_timesteps=128)
-    assert model.num_timesteps >= 128
+    rng = np.random.default_rng(0)
+    chance = mean_return(lambda obs: rng.integers(0, 7, 8))
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # a net this small only waits for a second thread
+    try:
+        th.manual_seed(0)
+        before = mean_return(lambda obs: model.predict(obs)[0])
+        model.learn(8192)
+        after = mean_return(lambda obs: model.predict(obs)[0])
+    finally:
+        th.set_num_threads(threads)
+    assert max(chance, before) < 0.8 < 1.5 < after, (chance, before, after)
 
 
 def test_adapter_rejects_other_autoreset_modes():
