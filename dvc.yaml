@@ -158,7 +158,6 @@ stages:
     deps:
       - stages/evaluate.py
       - stages/paper.py
-      - stages/agent/train.py
       - stages/agent/policy.py
       - stages/task
       - stages/world

@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from stages import paper
 from stages.atomic import atomic_path, write_json
-from stages.encoders import Encoder, EncoderFileError, load_encoder
+from stages.encoders import Encoder, load_encoder
 from stages.errors import run_cli
 from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
 from stages.params import AnalysisParams, DatasetParams, load_params, stage_parser
@@ -82,18 +82,6 @@ def correlations(distance: np.ndarray, truth: np.ndarray) -> dict:
         "pearson": round(float(np.corrcoef(x, y)[0, 1]), 4),
         "spearman": round(float(np.corrcoef(rank(x), rank(y))[0, 1]), 4),
     }
-
-
-def check_encoder(path: Path, kind: str, grid_size: int) -> Encoder:
-    """The encoder file of `kind`, for this grid size, or EncoderFileError naming the file."""
-    encoder = load_encoder(path, device="cpu")
-    if encoder.config.kind != kind:
-        raise EncoderFileError(f"{path}: a {encoder.config.kind} encoder, expected the {kind} encoder")
-    if encoder.grid_size != grid_size:
-        raise EncoderFileError(
-            f"{path}: encoder for {encoder.grid_size}x{encoder.grid_size} grids, the dataset is {grid_size}x{grid_size}"
-        )
-    return encoder
 
 
 class Embedded:
@@ -186,7 +174,7 @@ def run_analysis(
 ) -> dict:
     """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
     encoders = {
-        kind: check_encoder(Path(p), kind, dataset.grid_size) for kind, p in (("tdc", tdc_path), ("vae", vae_path))
+        kind: load_encoder(p, "cpu", kind, dataset.grid_size) for kind, p in (("tdc", tdc_path), ("vae", vae_path))
     }
     frames = read_frames(Path(demos_dir) / "frames.parquet")
     mazes_table = read_mazes(Path(demos_dir) / "mazes.parquet")

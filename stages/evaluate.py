@@ -33,13 +33,13 @@ from stable_baselines3 import PPO
 from tqdm import tqdm
 
 from stages import paper
-from stages.agent.train import reward_encoder, task_env
 from stages.atomic import atomic_path, write_json
 from stages.errors import InputError, MissingFileError, run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.records import ROLLOUT, Frames, read_frames, read_mazes, select_mazes, split_ranges, write_mcap
 from stages.task import MazeSequence, MazeSequenceEnv
+from stages.task.rewards import REWARDS, reward_encoder, task_env
 from stages.world.maze import read_pose
 from stages.world.render import png, render_frames
 
@@ -383,8 +383,6 @@ def run_evaluate(
 
 def main(argv: list[str] | None = None) -> None:
     import argparse
-
-    from stages.agent.train import REWARDS
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dataset", help="a key of `datasets` in params.yaml")

@@ -213,7 +213,7 @@ def test_a_missing_or_wrong_encoder_fails_before_any_training(world, tmp_path):
         run("tdc", tmp_path / "nowhere.pt")
     with pytest.raises(EncoderFileError, match=r"tdc16.pt: encoder for 16x16 grids, the dataset's mazes are 8x8"):
         run("tdc", world[16][2]["tdc"])
-    with pytest.raises(EncoderFileError, match=r"vae8.pt: a vae encoder, but the reward is 'tdc'"):
+    with pytest.raises(EncoderFileError, match=r"vae8.pt: a vae encoder, expected the tdc encoder"):
         run("tdc", encoders["vae"])
     with pytest.raises(ParamsError, match=r"reward = 'rl': must be one of"):
         run("rl", None)

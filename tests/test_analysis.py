@@ -100,7 +100,7 @@ def test_a_missing_wrong_size_or_wrong_kind_encoder_is_named(world, tmp_path):
     _, root, files = world
     with pytest.raises(EncoderFileError, match="nowhere.pt: no encoder file"):
         analyse(world, tmp_path / "x", tdc=root / "nowhere.pt")
-    with pytest.raises(EncoderFileError, match="tdc16.pt: encoder for 16x16 grids, the dataset is 8x8"):
+    with pytest.raises(EncoderFileError, match="tdc16.pt: encoder for 16x16 grids, the dataset's mazes are 8x8"):
         analyse(world, tmp_path / "x", tdc=files["tdc", 16])
     with pytest.raises(EncoderFileError, match="tdc8.pt: a tdc encoder, expected the vae encoder"):
         analyse(world, tmp_path / "x", vae=files["tdc", 8])

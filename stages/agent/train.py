@@ -43,16 +43,15 @@ from stages import paper
 from stages.agent.policy import GridGoalExtractor
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, write_json
-from stages.encoders import Encoder, EncoderFileError, load_encoder
 from stages.encoders.data import fingerprint
 from stages.encoders.train import cpu_has_bf16, resolve_device
-from stages.params import AgentParams, DatasetParams, ParamsError, TaskParams, load_params
+from stages.params import AgentParams, DatasetParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.plots import Series, line_panels
 from stages.records import read_mazes
-from stages.task import MazeSequence, MazeSequenceEnv
+from stages.task import MazeSequence
+from stages.task.rewards import REWARDS, reward_encoder, task_env
 
-REWARDS = ("sparse", "vae", "tdc")
 #: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
 #: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11).
 CURVE_COLUMNS = (
@@ -60,32 +59,6 @@ CURVE_COLUMNS = (
     "steps_per_second",
 )  # fmt: skip
 WINDOW = 16
-
-
-def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | None) -> Encoder | None:
-    """The encoder a reward pays by (None for sparse); a clear error for a bad reward or encoder file."""
-    if reward not in REWARDS:
-        raise ParamsError(f"reward = {reward!r}: must be one of {list(REWARDS)}")
-    if reward == "sparse":
-        return None
-    encoder = load_encoder(encoder_path, device="cpu")
-    cfg = encoder.config
-    if cfg.kind != reward:
-        raise EncoderFileError(f"{encoder_path}: a {cfg.kind} encoder, but the reward is {reward!r}")
-    if cfg.grid_size != dataset.grid_size:
-        raise EncoderFileError(
-            f"{encoder_path}: encoder for {cfg.grid_size}x{cfg.grid_size} grids, "
-            f"the dataset's mazes are {dataset.grid_size}x{dataset.grid_size}"
-        )
-    return encoder
-
-
-def task_env(sequence: MazeSequence, encoder: Encoder | None, task: TaskParams, n_envs: int) -> MazeSequenceEnv:
-    """The maze-sequence task paid by `encoder`'s checkpoints, or the sparse one where it is None."""
-    kind = "sparse" if encoder is None else "embedding"
-    return MazeSequenceEnv(
-        sequence, n_envs, kind, encoder, task.tau, task.time_limit, task.goal_reward, task.embed_batch
-    )
 
 
 def make_env(

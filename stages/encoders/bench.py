@@ -31,7 +31,7 @@ from stages.encoders.networks import NetConfig, build_network
 from stages.encoders.train import epoch_order, resolve_runtime, train_epoch
 from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams
-from stages.tdc import PairTask
+from stages.tdc import PairObjective
 
 WORLDS = {
     8: DatasetParams(grid_size=8, mazes=300, min_rooms=1, max_rooms=2, seed=900),
@@ -59,7 +59,7 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int, s
             model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
             kw = {"fused": True} if runtime.fused_adam else {"foreach": True}
             runs[mode] = (runtime, model, torch.optim.Adam(model.parameters(), lr=params.lr, **kw))
-        task = PairTask(data, runs["optimized"][0], params.eval_batch_size)
+        task = PairObjective(data, runs["optimized"][0], params.eval_batch_size)
         gen = torch.Generator().manual_seed(0)
         n = steps * params.batch_size
 

@@ -82,8 +82,11 @@ class Encoder:
         return embed(self, obs, batch_size)
 
 
-def load_encoder(path: str | Path, device: str = "auto") -> Encoder:
-    """Read an encoder file and rebuild its network (eval mode, on `device`)."""
+def load_encoder(
+    path: str | Path, device: str = "auto", kind: str | None = None, grid_size: int | None = None
+) -> Encoder:
+    """Read an encoder file and rebuild its network (eval mode, on `device`); with `kind` (tdc, vae) or
+    `grid_size`, EncoderFileError unless the file is that encoder."""
     path = Path(path)
     if not path.exists():
         raise EncoderFileError(f"{path}: no encoder file (run the tdc or vae stage first)")
@@ -106,6 +109,11 @@ def load_encoder(path: str | Path, device: str = "auto") -> Encoder:
         info = json.loads(metadata.get("info", "{}"))
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise EncoderFileError(f"{path}: encoder file does not rebuild its network ({e})") from e
+    if kind is not None and cfg.kind != kind:
+        raise EncoderFileError(f"{path}: a {cfg.kind} encoder, expected the {kind} encoder")
+    if grid_size is not None and cfg.grid_size != grid_size:
+        w = cfg.grid_size
+        raise EncoderFileError(f"{path}: encoder for {w}x{w} grids, the dataset's mazes are {grid_size}x{grid_size}")
     dev = resolve_device(device)
     return Encoder(path, cfg, for_inference(network, dev), dev, info)
 

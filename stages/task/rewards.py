@@ -1,0 +1,34 @@
+"""The three rewards of the paper's agents, and the task each one pays.
+
+    sparse   +1 per maze goal (the pure-RL baseline)
+    vae      +1 at each checkpoint of the expert video reached in the VAE's embedding
+    tdc      +1 at each checkpoint reached in the TDC's embedding (the paper's method)
+
+The rule itself (a state pays the next checkpoint when its embedding is within τ) is
+`sequence.pays`; the one-env reference beside its parity test is tests/task_reference.py.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from stages.encoders import Encoder, load_encoder
+from stages.params import DatasetParams, ParamsError, TaskParams
+from stages.task.sequence import MazeSequence, MazeSequenceEnv
+
+REWARDS = ("sparse", "vae", "tdc")
+
+
+def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | None) -> Encoder | None:
+    """The encoder a reward pays by (None for sparse); a clear error for a bad reward or encoder file."""
+    if reward not in REWARDS:
+        raise ParamsError(f"reward = {reward!r}: must be one of {list(REWARDS)}")
+    return None if reward == "sparse" else load_encoder(encoder_path, "cpu", reward, dataset.grid_size)
+
+
+def task_env(sequence: MazeSequence, encoder: Encoder | None, task: TaskParams, n_envs: int) -> MazeSequenceEnv:
+    """The maze-sequence task paid by `encoder`'s checkpoints, or the sparse one where it is None."""
+    kind = "sparse" if encoder is None else "embedding"
+    return MazeSequenceEnv(
+        sequence, n_envs, kind, encoder, task.tau, task.time_limit, task.goal_reward, task.embed_batch
+    )
