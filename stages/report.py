@@ -68,23 +68,43 @@ def grid_name(size: int) -> str:
 # ---------------------------------------------------------------- sections
 
 
+TDC_HEADERS = ["dataset", "TDC test", "within maze", "cross maze", "oracle (all / cross)", "paper", "epochs × pairs"]
+#: Committed TDC runs at longer budgets than the default (reports/experiments/<folder>/<dataset>/tdc/).
+LONG_TDC_RUNS = {
+    "tdc_paper_budget": "the paper's budget (15 epochs of all 500 000 pairs, full validation), today's recipe",
+    "tdc_long_budget": "15 epochs of 100 000 pairs (3.75× the default), today's recipe",
+}
+
+
+def tdc_row(name: str, ds, metrics: dict | None, pairs: dict | None) -> list:
+    """A row of Table 1: one TDC's test figures beside the pairs stage's oracle and the paper."""
+    paper = TABLE1.get((ds.grid_size, ds.mazes))
+    if metrics is None:
+        return [name, "not built", "", "", "", fmt(paper, True), ""]
+    t, o = metrics["test"], (pairs or {}).get("test", {}).get("oracle_accuracy", {})
+    budget = f"{metrics['epochs_run']} × {metrics['train_pairs_seen'] // max(metrics['epochs_run'], 1):,}"
+    return [f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", fmt(t["accuracy"], True), fmt(t["within_maze"], True),
+            fmt(t["cross_maze"], True), f"{fmt(o.get('all'), True)} / {fmt(o.get('cross_maze'), True)}",
+            fmt(paper, True), budget]  # fmt: skip
+
+
 def table1(params: Params, root: Path) -> tuple[str, dict]:
     rows, summary = [], {}
     for name, ds in params.datasets.items():
         p = DatasetPaths(name, root)
-        m, pairs = load(p.encoder_reports("tdc") / "metrics.json"), load(p.pairs_report)
-        paper = TABLE1.get((ds.grid_size, ds.mazes))
-        if m is None:
-            rows.append([name, "not built", "", "", "", fmt(paper, True), ""])
-            continue
-        t, o = m["test"], (pairs or {}).get("test", {}).get("oracle_accuracy", {})
-        summary[name] = t["accuracy"]
-        budget = f"{m['epochs_run']} × {m['train_pairs_seen'] // max(m['epochs_run'], 1):,}"
-        rows.append([f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", fmt(t["accuracy"], True), fmt(t["within_maze"], True),
-                     fmt(t["cross_maze"], True), f"{fmt(o.get('all'), True)} / {fmt(o.get('cross_maze'), True)}",
-                     fmt(paper, True), budget])  # fmt: skip
-    headers = ["dataset", "TDC test", "within maze", "cross maze", "oracle (all / cross)", "paper", "epochs × pairs"]
-    return table(headers, rows), summary
+        m = load(p.encoder_reports("tdc") / "metrics.json")
+        rows.append(tdc_row(name, ds, m, load(p.pairs_report)))
+        if m is not None:
+            summary[name] = m["test"]["accuracy"]
+    text = table(TDC_HEADERS, rows)
+    for folder, made in LONG_TDC_RUNS.items():
+        found = [
+            (n, ds, load(root / EXPERIMENTS / folder / n / "tdc" / "metrics.json")) for n, ds in params.datasets.items()
+        ]
+        long_rows = [tdc_row(n, ds, m, load(DatasetPaths(n, root).pairs_report)) for n, ds, m in found if m]
+        if long_rows:
+            text += f"\n\nAt {made} (`{EXPERIMENTS}/{folder}/`):\n\n" + table(TDC_HEADERS, long_rows)
+    return text, summary
 
 
 def vae_table(params: Params, root: Path) -> str:
