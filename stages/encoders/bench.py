@@ -59,14 +59,14 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int, s
             model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
             kw = {"fused": True} if runtime.fused_adam else {"foreach": True}
             runs[mode] = (runtime, model, torch.optim.Adam(model.parameters(), lr=params.lr, **kw))
-        task = PairObjective(data, runs["optimized"][0], params.eval_batch_size)
+        objective = PairObjective(data, runs["optimized"][0], params.eval_batch_size)
         gen = torch.Generator().manual_seed(0)
         n = steps * params.batch_size
 
-        def train(mode, epoch, size, runs=runs, task=task, gen=gen):
+        def train(mode, epoch, size, runs=runs, objective=objective, gen=gen):
             runtime, model, opt = runs[mode]
-            order = torch.from_numpy(epoch_order(0, epoch, task.train_size, size))
-            return train_epoch(model, task, opt, runtime, order, params, gen, epoch, False)
+            order = torch.from_numpy(epoch_order(0, epoch, objective.train_size, size))
+            return train_epoch(model, objective, opt, runtime, order, params, gen, epoch, False)
 
         for mode in runs:  # warm-up: oneDNN picks and caches its kernels
             train(mode, 0, 3 * params.batch_size)
@@ -91,7 +91,7 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int, s
                 train(mode, 1000, accuracy_steps * params.batch_size)
                 model.eval()
                 with torch.inference_mode(), runtime.autocast():
-                    acc[mode] = task.evaluate(model, "val")["acc"]
+                    acc[mode] = objective.evaluate(model, "val")["acc"]
                 acc[mode + "_s"] = time.perf_counter() - t
             print(
                 f"encoder {w}x{w}: val accuracy after {accuracy_steps} more steps on the same batches: "
