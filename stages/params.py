@@ -59,13 +59,9 @@ class DemosParams(Section):
     """Stage `demos`: the expert's demonstration video of each dataset."""
 
     random_prefix: int = Field(
-        0, ge=0, le=50, description="random actions before the expert's plan (never onto the goal)"
+        0, ge=0, le=50, description="random actions before the expert's plan (never to the goal)"
     )
-    image_mazes: int = Field(
-        100,
-        ge=0,
-        description="mazes (from the first) whose frames get a rendered PNG in demos.mcap; keeps the file small",
-    )
+    image_mazes: int = Field(100, ge=0, description="first mazes whose frames get a PNG in demos.mcap")
     image_tile_px: int = Field(8, ge=1, le=64, description="pixels per grid cell of those renders")
 
 
@@ -125,20 +121,9 @@ class PairsParams(Section):
 class TaskParams(Section):
     """The maze-sequence task (stages/task/sequence.py): the agent replays the video's mazes in order."""
 
-    tau: float = Field(
-        1e-6,
-        ge=0.0,
-        description="a checkpoint pays when ‖φ(obs) − φ(checkpoint)‖₂ < tau (the paper: 1e-6, i.e. same state)",
-    )
-    time_limit: int = Field(
-        100,
-        ge=1,
-        le=100_000,
-        description="the episode ends if the next checkpoint (sparse: goal) takes longer than this",
-    )
-    goal_reward: float = Field(
-        0.0, ge=0.0, description="embedding reward: paid on top for each maze goal reached (the paper: none)"
-    )
+    tau: float = Field(1e-6, ge=0.0, description="pay when ‖φ(obs) − φ(checkpoint)‖₂ < tau (the paper: 1e-6)")
+    time_limit: int = Field(100, ge=1, le=100_000, description="steps allowed to the next checkpoint (sparse: goal)")
+    goal_reward: float = Field(0.0, ge=0.0, description="embedding reward: extra pay per maze goal (the paper: none)")
     embed_batch: int = Field(4096, ge=1, le=1_000_000, description="frames per encoder call (memory, not results)")
 
 
@@ -146,10 +131,10 @@ class AnalysisParams(Section):
     """Stage `analysis`: embedding distance against temporal distance (the paper's Table 2)."""
 
     mazes: int = Field(
-        200, ge=1, le=1_000_000, description="mazes drawn per split for k and the within-maze pairs (the paper: 200)"
+        200, ge=1, le=1_000_000, description="mazes per split for k and within-maze pairs (the paper: 200)"
     )
     triplets_per_maze: int = Field(
-        100_000, ge=1, le=100_000_000, description="triplets per maze for k (the paper: 100 000)"
+        100_000, ge=1, le=100_000_000, description="triplets per maze for k (the paper: 100k)"
     )
     pairs: int = Field(100_000, ge=2, le=100_000_000, description="pairs per pair set for ρ (the paper: 100 000)")
     pca_mazes: int = Field(4, ge=1, le=100, description="test mazes drawn in the PCA picture")
@@ -164,9 +149,7 @@ class PolicyParams(Section):
     hidden: int = Field(128, ge=1, le=65536, description="the grid's features: flatten → Linear → this")
     goal_features: int = Field(64, ge=1, le=65536, description="the goal embedding's features: Linear → this")
     net_arch: list[int] = Field([64], description="SB3's policy and value MLPs after the features, each layer's width")
-    precision: Literal["auto", "fp32", "bf16"] = Field(
-        "auto", description="the extractor's matmuls; auto: bf16 on bf16 units"
-    )
+    precision: Literal["auto", "fp32", "bf16"] = Field("auto", description="auto: bf16 on bf16 units")
 
     @model_validator(mode="after")
     def _check(self):
@@ -182,12 +165,8 @@ class AgentParams(Section):
     clipping, 16 envs, GAE) and, where it is silent, the Atari recipe of the PPO code it ran
     (ikostrikov/pytorch-a2c-ppo-acktr), except the budget."""
 
-    datasets: list[str] = Field(
-        [], description="datasets whose agents the stage trains (params.yaml: the two of 10 000 mazes)"
-    )
-    total_timesteps: int = Field(
-        1_000_000, ge=1, le=10**10, description="env steps per run, all envs counted (the paper: 6 000 000)"
-    )
+    datasets: list[str] = Field([], description="datasets whose agents the stage trains")
+    total_timesteps: int = Field(1_000_000, ge=1, le=10**10, description="env steps per run, all envs (the paper: 6 M)")
     n_envs: int = Field(16, ge=1, le=4096, description="parallel envs (the paper: 16 processes)")
     n_steps: int = Field(128, ge=1, le=100_000, description="steps per env per rollout (recipe)")
     n_epochs: int = Field(4, ge=1, le=1000, description="PPO epochs per rollout (recipe)")
@@ -202,12 +181,7 @@ class AgentParams(Section):
     policy: PolicyParams = Field(PolicyParams(), description="the policy network")
     save_every: int = Field(50, ge=1, le=10**9, description="rollouts between resume files")
     device: Literal["auto", "cpu", "cuda"] = Field("cpu", description="cpu: a network this small is faster on it")
-    threads: int = Field(
-        0,
-        ge=0,
-        le=512,
-        description="torch threads of the updates (rollouts take one); 0 = one per core. 1 to run 2 at once",
-    )
+    threads: int = Field(0, ge=0, le=512, description="torch threads of the updates; 0 = one per core")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seeds the weights, the action sampling and minibatches")
 
     @model_validator(mode="after")
@@ -228,21 +202,10 @@ class AgentParams(Section):
 class EvaluateParams(Section):
     """Stage `evaluate`: each trained agent rolled out on its training sequence and on held-out mazes."""
 
-    seeds: int = Field(
-        3, ge=0, le=1000, description="runs with sampled actions per condition, besides the deterministic one"
-    )
-    train_mazes: int = Field(
-        200,
-        ge=1,
-        le=1_000_000,
-        description="mazes of the training sequence played (an agent solving them all stops there)",
-    )
-    heldout_mazes: int = Field(
-        50, ge=1, le=1_000_000, description="test-split mazes played (fewer if the split has fewer)"
-    )
-    gif_mazes: int = Field(
-        3, ge=0, le=100, description="agent.gif: this many training mazes, then as many held-out ones"
-    )
+    seeds: int = Field(3, ge=0, le=1000, description="sampled-action runs besides the deterministic one")
+    train_mazes: int = Field(200, ge=1, le=1_000_000, description="training-sequence mazes played")
+    heldout_mazes: int = Field(50, ge=1, le=1_000_000, description="test-split mazes played (at most)")
+    gif_mazes: int = Field(3, ge=0, le=100, description="agent.gif: this many training, then held-out mazes")
     image_tile_px: int = Field(8, ge=1, le=64, description="pixels per cell of rollouts.mcap's images and agent.gif")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seeds the sampled actions")
 
@@ -251,9 +214,7 @@ class EncoderParams(Section):
     """Training of an encoder (stages tdc and vae); the defaults are the paper's §4.2."""
 
     epochs: int = Field(15, ge=1, le=10_000, description="passes of `epoch_size` samples (the paper: 15)")
-    epoch_size: int = Field(
-        0, ge=0, le=100_000_000, description="samples (tdc: pairs, vae: frames) per epoch; 0 = the whole train split"
-    )
+    epoch_size: int = Field(0, ge=0, le=100_000_000, description="pairs (vae: frames) per epoch; 0 = all")
     batch_size: int = Field(128, ge=2, le=65536, description="samples per optimiser step (the paper: 128)")
     lr: float = Field(1e-4, ge=1e-7, le=1.0, description="Adam learning rate; onecycle: its peak (the paper: 1e-4)")
     schedule: Literal["constant", "onecycle"] = Field(
@@ -262,21 +223,13 @@ class EncoderParams(Section):
     )
     warmup: float = Field(0.15, ge=0.0, le=1.0, description="onecycle: the share of the steps spent warming up")
     patience: int = Field(10, ge=1, le=10_000, description="stop after this many epochs without a better val score")
-    channels: int = Field(
-        64, ge=2, le=1024, description="conv width C of the trunk (blocks: C/2, C, C, then residual C)"
-    )
+    channels: int = Field(64, ge=2, le=1024, description="conv width C of the trunk (blocks C/2, C, C, residual C)")
     downsample: Literal["maxpool", "stride"] = Field("maxpool", description="how blocks 2 and 3 halve the grid")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present, else CPU")
-    precision: Literal["auto", "fp32", "bf16"] = Field(
-        "auto", description="auto: bf16 autocast where the hardware has bf16 units"
-    )
+    precision: Literal["auto", "fp32", "bf16"] = Field("auto", description="auto: bf16 autocast on bf16 hardware")
     threads: int = Field(0, ge=0, le=512, description="torch CPU threads; 0 = auto: one per core, one for 8x8 grids")
-    val_size: int = Field(
-        0, ge=0, le=100_000_000, description="val pairs scored after each epoch (their first rows); 0 = all (the paper)"
-    )
-    eval_batch_size: int = Field(
-        2048, ge=1, le=1_000_000, description="samples per evaluation call (memory, not results)"
-    )
+    val_size: int = Field(0, ge=0, le=100_000_000, description="first val pairs scored per epoch; 0 = all (the paper)")
+    eval_batch_size: int = Field(2048, ge=1, le=1_000_000, description="samples per evaluation call (memory only)")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seeds the weights and the batch order")
 
     @model_validator(mode="after")
@@ -298,12 +251,8 @@ class VaeParams(EncoderParams):
     latent_dim: int = Field(32, ge=1, le=65536, description="latent size (the paper: 32)")
     # The paper gives no learning rate for its VAE; at the TDC's 1e-4 it learns far slower (README, Encoders).
     lr: float = Field(1e-3, ge=1e-7, le=1.0, description="Adam learning rate (the paper gives none for the VAE)")
-    kl_warmup_epochs: int = Field(
-        3, ge=0, le=10_000, description="KL weight ramps 1/(n+1), 2/(n+1), ... to 1 over the first n epochs; 0 = none"
-    )
-    agent_weight: float = Field(
-        1.0, ge=1.0, le=1e6, description="training weight of the agent cell's reconstruction; 1 = the plain ELBO"
-    )
+    kl_warmup_epochs: int = Field(3, ge=0, le=10_000, description="KL weight 1/(n+1), 2/(n+1), ... to 1 over n epochs")
+    agent_weight: float = Field(1.0, ge=1.0, le=1e6, description="agent cell's weight in training; 1 = plain ELBO")
 
 
 class Params(Section):
