@@ -90,18 +90,19 @@ def tdc_row(name: str, ds, metrics: dict | None, pairs: dict | None) -> list:
 
 def table1(params: Params, root: Path) -> tuple[str, dict]:
     rows, summary = [], {}
+    pairs = {name: load(DatasetPaths(name, root).pairs_report) for name in params.datasets}
     for name, ds in params.datasets.items():
-        p = DatasetPaths(name, root)
-        m = load(p.encoder_reports("tdc") / "metrics.json")
-        rows.append(tdc_row(name, ds, m, load(p.pairs_report)))
+        m = load(DatasetPaths(name, root).encoder_reports("tdc") / "metrics.json")
+        rows.append(tdc_row(name, ds, m, pairs[name]))
         if m is not None:
             summary[name] = m["test"]["accuracy"]
     text = table(TDC_HEADERS, rows)
     for folder, made in LONG_TDC_RUNS.items():
-        found = [
-            (n, ds, load(root / EXPERIMENTS / folder / n / "tdc" / "metrics.json")) for n, ds in params.datasets.items()
+        long_rows = [
+            tdc_row(name, ds, m, pairs[name])
+            for name, ds in params.datasets.items()
+            if (m := load(root / EXPERIMENTS / folder / name / "tdc" / "metrics.json"))
         ]
-        long_rows = [tdc_row(n, ds, m, load(DatasetPaths(n, root).pairs_report)) for n, ds, m in found if m]
         if long_rows:
             text += f"\n\nAt {made} (`{EXPERIMENTS}/{folder}/`):\n\n" + table(TDC_HEADERS, long_rows)
     return text, summary

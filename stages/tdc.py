@@ -158,8 +158,12 @@ def run_tdc(
             **runtime.describe(),
         },
     }
-    info = {"dataset": dataset.model_dump(), "params": params.model_dump()}
-    info |= {"buckets": buckets, "best_epoch": state.best_epoch}
+    info = {
+        "dataset": dataset.model_dump(),
+        "params": params.model_dump(),
+        "buckets": buckets,
+        "best_epoch": state.best_epoch,
+    }
     save_encoder(out_path, model, cfg, info)
     report_dir.mkdir(parents=True, exist_ok=True)
     write_curves(report_dir / "curves.tsv", state.history)

@@ -183,8 +183,7 @@ def run_fingerprint(params: EncoderParams, runtime: Runtime, *parts) -> str:
     epochs count where the learning rate's schedule spans them), `parts` (network config, data
     digest, ...) and the precision."""
     resumable = [k for k in RESUMABLE_PARAMS if not (k == "epochs" and params.schedule != "constant")]
-    train_params = {k: v for k, v in params.model_dump().items() if k not in resumable}
-    return fingerprint(train_params, *parts, runtime.describe()["precision"])
+    return fingerprint(params.model_dump(exclude=set(resumable)), *parts, runtime.describe()["precision"])
 
 
 def resume_path(out_path: Path) -> Path:
