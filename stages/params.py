@@ -243,6 +243,9 @@ class TdcParams(EncoderParams):
     """Stage `tdc`: the temporal-distance classifier; its trunk is the TDC embedding."""
 
     embedding_dim: int = Field(256, ge=1, le=65536, description="size of φ(obs) (the paper: 256)")
+    augment: Literal["none", "dihedral"] = Field(
+        "none", description="dihedral: each train pair under one of the grid's 8 rotations/mirrors (the paper: none)"
+    )
 
 
 class VaeParams(EncoderParams):

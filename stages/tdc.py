@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from stages import paper
 from stages.atomic import write_json
+from stages.encoders.augment import Dihedral
 from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
@@ -41,7 +42,7 @@ class PairObjective:
 
     name, unit = "tdc", "pair"
 
-    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int):
+    def __init__(self, data: EncoderData, runtime: Runtime, eval_batch_size: int, augment: str = "none"):
         dev = runtime.device
         self.obs = torch.from_numpy(np.ascontiguousarray(data.frames.obs)).to(dev)  # uint8[F, W, W, 3], once
         self.splits = {
@@ -50,13 +51,18 @@ class PairObjective:
         }
         self.train_size = len(data.pairs["train"])
         self.eval_batch_size = eval_batch_size
+        self.augment = Dihedral(data.frames.grid_size, dev) if augment == "dihedral" else None
 
     def begin_epoch(self, epoch):
         pass  # no schedule
 
     def train_loss(self, model, idx, generator):
         a, b, y = (x[idx] for x in self.splits["train"])
-        logits = model(self.obs[a], self.obs[b]).float()
+        obs_a, obs_b = self.obs[a], self.obs[b]
+        if self.augment is not None:  # one transform per pair, the same for both frames
+            k = self.augment.draw(len(idx), generator)
+            obs_a, obs_b = self.augment(obs_a, k), self.augment(obs_b, k)
+        logits = model(obs_a, obs_b).float()
         return F.cross_entropy(logits, y), (logits.argmax(1) == y).sum()
 
     def predict(self, model, split: str) -> tuple[np.ndarray, float]:
@@ -129,7 +135,7 @@ def run_tdc(
     )
     torch.manual_seed(params.seed)
     model = runtime.prepare(build_network(cfg, fast=runtime.fast_embedding))
-    objective = PairObjective(data, runtime, params.eval_batch_size)
+    objective = PairObjective(data, runtime, params.eval_batch_size, params.augment)
     key = run_fingerprint(params, runtime, cfg.to_dict(), buckets, data.digest())
     resume = resume_path(out_path)
     state = fit(model, objective, params, runtime, resume, key, progress, on_epoch_end)
