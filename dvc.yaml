@@ -48,6 +48,7 @@ stages:
       deps:
         - stages/tdc.py
         - stages/paper.py
+        - stages/encoders/augment.py
         - stages/encoders/networks.py
         - stages/encoders/train.py
         - stages/encoders/data.py

@@ -84,6 +84,15 @@ class PairObjective:
         return metrics["acc"]
 
 
+def differences_from_paper_recipe(params: TdcParams) -> list[str]:
+    """The optimiser's departures (encoders.report.recipe_differences) and the augmentation's."""
+    out = recipe_differences(params)
+    if params.augment == "dihedral":
+        out.append("dihedral augmentation: each train pair under one of the grid's 8 rotations and mirror images "
+                   "(the paper: none)")  # fmt: skip
+    return out
+
+
 def test_metrics(pred: np.ndarray, pairs: PairSplit, labels: list[str]) -> dict:
     hit = pred == pairs.bucket
     acc = lambda sel: round(float(hit[sel].mean()), 4) if sel.any() else None  # noqa: E731
@@ -156,7 +165,7 @@ def run_tdc(
         "train_pairs_seen": state.samples,
         "network": cfg.to_dict(),
         "differences_from_public_code": PAPER_CODE_DIFFERENCES,
-        "differences_from_paper_recipe": recipe_differences(params),
+        "differences_from_paper_recipe": differences_from_paper_recipe(params),
         # Wall time varies run to run (the rest of this file does not).
         "timing": {
             "train_seconds": round(state.seconds, 1),

@@ -42,6 +42,7 @@ def test_a_transformed_video_has_the_same_expert_distances(videos, size, maze, k
     assert np.array_equal(to_goal, to_goal_t) and np.array_equal(from_start, from_start_t)
     assert (t[..., 0] == OBJ_AGENT).sum() == len(o)
     assert np.array_equal(np.sort(t[..., :2].reshape(len(o), -1)), np.sort(o[..., :2].reshape(len(o), -1)))
+
     # The cell the agent faces holds the same object before and after.
     def faced(frames):
         x, y, d, _ = read_pose(frames, np.zeros((0, 2), np.int64), 0)

@@ -219,6 +219,17 @@ def test_same_seed_same_weights_and_resume(videos, tmp_path):
     assert all(torch.equal(sa[k], sd[k]) for k in sa)
 
 
+def test_augmented_tdc_is_reproducible_and_says_so(videos, tmp_path):
+    aug = TDC.model_copy(update=dict(augment="dihedral"))
+    m, a = tdc(videos, tmp_path / "a", params=aug)
+    _, b = tdc(videos, tmp_path / "b", params=aug)
+    _, plain = tdc(videos, tmp_path / "c")
+    sa, sb, sp = (load_file(p) for p in (a, b, plain))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)  # the transforms flow from the seed
+    assert not all(torch.equal(sa[k], sp[k]) for k in sa)  # and are applied
+    assert any("dihedral" in d for d in m["differences_from_paper_recipe"])
+
+
 def test_vae_stage(videos, tmp_path):
     ds, frames, pairs, _ = videos[16]
     out = tmp_path / "vae.pt"

@@ -105,7 +105,7 @@ def test_the_documented_paper_recipe_command_gives_the_papers_tdc_training():
     to params.yaml, it must leave nothing of the encoders' optimisation that differs from the paper."""
     from pathlib import Path
 
-    from stages.encoders.report import recipe_differences
+    from stages.tdc import differences_from_paper_recipe
 
     text = Path("params.yaml").read_text()
     overrides = [tok for line in text.splitlines() if line.lstrip().startswith("#") for tok in line.split()
@@ -116,10 +116,10 @@ def test_the_documented_paper_recipe_command_gives_the_papers_tdc_training():
         section, field = key.split(".")
         raw[section][field] = yaml.safe_load(value)
     params = parse_params(raw)
-    assert recipe_differences(params.tdc) == []
+    assert differences_from_paper_recipe(params.tdc) == [] and params.tdc.augment == "none"
     assert (params.tdc.lr, params.tdc.schedule, params.tdc.epochs, params.tdc.epoch_size) == (1e-4, "constant", 15, 0)
     assert params.vae.epochs == 15 and params.vae.epoch_size == 0
-    assert recipe_differences(load_params("params.yaml").tdc) != []  # the default departs, and says so
+    assert differences_from_paper_recipe(load_params("params.yaml").tdc) != []  # the default departs, and says so
 
 
 def test_a_stage_command_line_says_a_bad_input_in_one_line(tmp_path):

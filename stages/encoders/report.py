@@ -23,8 +23,6 @@ def recipe_differences(params, paper_lr: float | None = 1e-4) -> list[str]:
     if params.epochs != 15 or params.epoch_size:
         size = f"{params.epoch_size:,} samples" if params.epoch_size else "the whole train split"
         out.append(f"{params.epochs} epochs of {size} (the paper: 15 of the whole train split)")
-    if getattr(params, "augment", "none") != "none":
-        out.append(f"{params.augment} augmentation of the train pairs (the paper: none)")
     return out
 
 
