@@ -62,6 +62,7 @@ stages:
         - datasets.${key}
         - pairs.buckets
         - tdc
+        - tdc_by_dataset.${key}
       outs:
         - data/encoders/${key}/tdc.safetensors
         - reports/encoders/${key}/tdc:

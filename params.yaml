@@ -36,13 +36,16 @@ task:
   embed_batch: 4096   # frames per encoder call
 
 # The encoders (stages/tdc.py, stages/vae.py; networks: stages/encoders/networks.py).
-# Defaults are the paper's (§4.2) except the budget, and the TDC's learning-rate schedule:
-# epochs × epoch_size is cut so that all 8 encoders of the four datasets train in about
-# 30 min on a 2-core CPU, and a one-cycle schedule gets further in that budget.
+# Defaults are the paper's (§4.2) except the budget and, for the TDC, the learning-rate
+# schedule and augmentation: epochs × epoch_size is cut so that all 8 encoders of the four
+# datasets train in about 30 min on a 2-core CPU (more of it to the datasets that gain most,
+# tdc_by_dataset), and a one-cycle schedule gets further in that budget.
 # The paper's budget (15 full epochs of the 500k training pairs):
 #   dvc exp run -S tdc.epochs=15 -S tdc.epoch_size=0 -S tdc.val_size=0 \
+#               -S tdc_by_dataset.maze8_10k.epochs=15 -S tdc_by_dataset.maze16_10k.epochs=15 \
 #               -S vae.epochs=15 -S vae.epoch_size=0 -S vae.val_size=0
-# and its exact recipe adds  -S tdc.schedule=constant -S tdc.lr=1.0e-4
+# and its exact recipe adds  -S tdc.schedule=constant -S tdc.lr=1.0e-4 -S tdc.augment=none \
+#                            -S tdc_by_dataset.maze16_10k.lr=1.0e-4
 tdc:
   epochs: 8             # the paper: 15
   epoch_size: 50000     # pairs per epoch; 0 = all train pairs (the paper: 500k)
@@ -59,7 +62,17 @@ tdc:
   precision: auto       # bf16 autocast on CPUs with bf16 units (avx512_bf16 / AMX) and on CUDA
   threads: 0            # torch CPU threads; 0 = one per core, but one for 8x8 grids (faster there)
   eval_batch_size: 2048
+  augment: dihedral     # each train pair under one of the grid's 8 rotations/mirrors (the paper: none);
+                        # 8x8 x1k within maze 97.3 -> 98.4 % (it generalises from 800 mazes)
   seed: 0
+# Per dataset, the tdc keys its TDC sets otherwise: one entry per dataset ({} = none; stage
+# tdc@<dataset> depends on its own entry only). 16x16 x10 000 is the slowest to learn (at 16 epochs
+# it reaches 95.7 %; at lr 2e-3 95.9 %), so it gets the largest share of the budget.
+tdc_by_dataset:
+  maze8_1k: {}
+  maze8_10k: {epochs: 12}
+  maze16_1k: {}
+  maze16_10k: {epochs: 32, lr: 2.0e-3}
 vae:
   epochs: 15            # the paper's count (of smaller epochs); the agent needs it: 8x8 x1k decodes it in 1 % of frames after 10, 26 % after 20
   epoch_size: 25000     # frames per epoch; 0 = all train frames

@@ -267,6 +267,9 @@ class Params(Section):
     pairs: PairsParams = PairsParams()
     task: TaskParams = Field(TaskParams(), description="the maze-sequence task the agent plays")
     tdc: TdcParams = TdcParams()
+    tdc_by_dataset: dict[str, dict[str, Any]] = Field(
+        {}, description="per dataset: the tdc keys its TDC sets otherwise (its own budget); {} = none"
+    )
     vae: VaeParams = VaeParams()
     analysis: AnalysisParams = AnalysisParams()
     agent: AgentParams = AgentParams()
@@ -282,12 +285,25 @@ class Params(Section):
         unknown = [name for name in self.agent.datasets if name not in self.datasets]
         if unknown:
             raise ValueError(f"agent.datasets: {unknown} not in datasets; known: {sorted(self.datasets)}")
+        if self.tdc_by_dataset:  # dvc.yaml's tdc@<dataset> depends on tdc_by_dataset.<dataset>: one per dataset
+            if set(self.tdc_by_dataset) != set(self.datasets):
+                raise ValueError(
+                    f"tdc_by_dataset: needs one entry per dataset ({{}} for none); has {sorted(self.tdc_by_dataset)}, "
+                    f"datasets are {sorted(self.datasets)}"
+                )
+            for name, changes in self.tdc_by_dataset.items():
+                build(TdcParams, {**self.tdc.model_dump(), **changes}, f"tdc_by_dataset.{name}")
         return self
 
     def dataset(self, name: str) -> DatasetParams:
         if name not in self.datasets:
             raise ParamsError(f"datasets.{name}: no such dataset; known: {sorted(self.datasets)}")
         return self.datasets[name]
+
+    def tdc_for(self, name: str) -> TdcParams:
+        """The tdc section as dataset `name`'s TDC trains: with its `tdc_by_dataset` entry applied."""
+        self.dataset(name)
+        return TdcParams.model_validate({**self.tdc.model_dump(), **self.tdc_by_dataset.get(name, {})})
 
 
 def _section_at(loc: tuple) -> Any:

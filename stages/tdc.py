@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> None:
     metrics = run_tdc(
         params.dataset(name),
         params.pairs.buckets,
-        params.tdc,
+        params.tdc_for(name),
         paths.frames,
         paths.pairs,
         paths.encoder("tdc"),

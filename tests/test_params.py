@@ -109,15 +109,20 @@ def test_the_documented_paper_recipe_command_gives_the_papers_tdc_training():
 
     text = Path("params.yaml").read_text()
     overrides = [tok for line in text.splitlines() if line.lstrip().startswith("#") for tok in line.split()
-                 if "=" in tok and tok.split("=")[0].startswith(("tdc.", "vae."))]  # fmt: skip
+                 if "=" in tok and tok.split("=")[0].startswith(("tdc.", "tdc_by_dataset.", "vae."))]  # fmt: skip
     raw = yaml.safe_load(text)
     for tok in overrides:
         key, value = tok.split("=")
-        section, field = key.split(".")
-        raw[section][field] = yaml.safe_load(value)
+        *path, field = key.split(".")
+        section = raw
+        for part in path:
+            section = section[part]
+        section[field] = yaml.safe_load(value)
     params = parse_params(raw)
-    assert differences_from_paper_recipe(params.tdc) == [] and params.tdc.augment == "none"
-    assert (params.tdc.lr, params.tdc.schedule, params.tdc.epochs, params.tdc.epoch_size) == (1e-4, "constant", 15, 0)
+    for name in params.datasets:  # every dataset's TDC, its own budget undone
+        tdc = params.tdc_for(name)
+        assert differences_from_paper_recipe(tdc) == [] and tdc.augment == "none", name
+        assert (tdc.lr, tdc.schedule, tdc.epochs, tdc.epoch_size, tdc.val_size) == (1e-4, "constant", 15, 0, 0), name
     assert params.vae.epochs == 15 and params.vae.epoch_size == 0
     assert differences_from_paper_recipe(load_params("params.yaml").tdc) != []  # the default departs, and says so
 
@@ -143,3 +148,19 @@ def test_a_stage_command_line_says_a_bad_input_in_one_line(tmp_path):
         missing.stderr.startswith("error: data/demos/maze8/frames.parquet: no frames file")
         and missing.stderr.count("\n") == 1
     )
+
+
+def test_a_datasets_own_tdc_keys_are_checked_and_applied():
+    raw = yaml.safe_load(open("params.yaml"))
+    params = parse_params(raw)
+    assert params.tdc_for("maze16_10k").epochs != params.tdc.epochs  # its own budget
+    assert params.tdc_for("maze8_1k") == params.tdc
+    bad = {**raw, "tdc_by_dataset": {**raw["tdc_by_dataset"], "maze16_10k": {"epochs": 0}}}
+    with pytest.raises(ParamsError, match=r"tdc_by_dataset\.maze16_10k\.epochs = 0: must be greater"):
+        parse_params(bad)
+    bad = {**raw, "tdc_by_dataset": {**raw["tdc_by_dataset"], "maze16_10k": {"epoch": 9}}}
+    with pytest.raises(ParamsError, match=r"tdc_by_dataset\.maze16_10k: unknown key\(s\) \['epoch'\]"):
+        parse_params(bad)
+    missing = {**raw, "tdc_by_dataset": {"maze8_1k": {}}}
+    with pytest.raises(ParamsError, match="tdc_by_dataset: needs one entry per dataset"):
+        parse_params(missing)

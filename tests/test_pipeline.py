@@ -31,6 +31,7 @@ def tiny_params() -> dict:
     params["demos"]["image_mazes"] = 1
     params["pairs"].update(sizes={"train": 2000, "val": 500, "test": 500}, shard_rows=1000)
     params["tdc"].update(ENCODER, epoch_size=500, embedding_dim=8)
+    params["tdc_by_dataset"] = {name: {} for name in DATASETS}
     params["vae"].update(ENCODER, epoch_size=200, latent_dim=4, kl_warmup_epochs=0)
     params["analysis"].update(mazes=2, triplets_per_maze=100, pairs=200, pca_mazes=1)
     params["agent"].update(total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1, threads=1)
