@@ -71,8 +71,9 @@ def grid_name(size: int) -> str:
 TDC_HEADERS = ["dataset", "TDC test", "within maze", "cross maze", "oracle (all / cross)", "paper", "epochs × pairs"]
 #: Committed TDC runs at longer budgets than the default (reports/experiments/<folder>/<dataset>/tdc/).
 LONG_TDC_RUNS = {
-    "tdc_paper_budget": "the paper's budget (15 epochs of all 500 000 pairs, full validation), today's recipe",
-    "tdc_long_budget": "15 epochs of 100 000 pairs (3.75× the default), today's recipe",
+    "tdc_paper_budget": "the paper's budget (15 epochs of all 500 000 pairs, full validation), one-cycle at 1e-3, "
+    "no augmentation",
+    "tdc_long_budget": "15 epochs of 100 000 pairs, one-cycle at 1e-3, no augmentation",
 }
 
 
