@@ -2,9 +2,11 @@
 
 Trains φ (stages/encoders/networks.py: per-channel embeddings, three conv–BN–ReLU
 blocks, three residual blocks, 256-d) jointly with the classifier φ(a) ⊙ φ(b) →
-MLP → bucket, by cross-entropy on the train pairs, Adam, early stopping on
-validation accuracy; scores the test pairs overall, per bucket, within and
-across mazes, beside the pairs stage's oracle and the paper's Table 1.
+MLP → bucket, by cross-entropy on the train pairs (by default each under one
+of the grid's 8 rotations and mirror images: stages/encoders/augment.py), Adam,
+early stopping on validation accuracy; scores the test pairs overall, per
+bucket, within and across mazes, beside the pairs stage's oracle and the
+paper's Table 1.
 
     python -m stages.tdc maze16_10k              # what `dvc repro` runs
 
