@@ -119,11 +119,11 @@ stages:
             cache: false
 
   agent:
-    # Both encoder files are deps of every run, `sparse` included: a matrix cannot give one
-    # reward fewer deps. So retraining an encoder reruns the sparse baselines too.
+    # An embedding reward's run depends on its own encoder only: retraining the TDC reruns the
+    # TDC agents, not the VAE ones or the sparse baselines (agent_sparse, below).
     matrix:
       dataset: ${agent.datasets}
-      reward: [sparse, vae, tdc]
+      reward: [vae, tdc]
     cmd: python -m stages.agent ${item.dataset} ${item.reward}
     deps:
       - stages/agent/train.py
@@ -139,8 +139,7 @@ stages:
       - stages/records.py
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
-      - data/encoders/${item.dataset}/vae.safetensors
-      - data/encoders/${item.dataset}/tdc.safetensors
+      - data/encoders/${item.dataset}/${item.reward}.safetensors
     params:
       - datasets.${item.dataset}
       - checkpoint_every
@@ -151,11 +150,40 @@ stages:
       - reports/agents/${item.dataset}/${item.reward}:
           cache: false
 
+  agent_sparse:
+    # The pure-RL baseline: the same stage, paid at maze goals only, so no encoder is a dep.
+    foreach: ${agent.datasets}
+    do:
+      cmd: python -m stages.agent ${item} sparse
+      deps:
+        - stages/agent/train.py
+        - stages/agent/policy.py
+        - stages/agent/vec_env.py
+        - stages/paper.py
+        - stages/plots.py
+        - stages/task
+        - stages/world/batched.py
+        - stages/world/maze.py
+        - stages/encoders/files.py
+        - stages/encoders/networks.py
+        - stages/records.py
+        - data/demos/${item}/frames.parquet
+        - data/demos/${item}/mazes.parquet
+      params:
+        - datasets.${item}
+        - checkpoint_every
+        - task
+        - agent
+      outs:
+        - data/agents/${item}/sparse/model.zip
+        - reports/agents/${item}/sparse:
+            cache: false
+
   evaluate:
-    # The agent's reward encoder is all it uses; a matrix lists both (as the agent stage does).
+    # Like the agent stages: an embedding agent's rollouts depend on its own encoder only.
     matrix:
       dataset: ${agent.datasets}
-      reward: [sparse, vae, tdc]
+      reward: [vae, tdc]
     cmd: python -m stages.evaluate ${item.dataset} ${item.reward}
     deps:
       - stages/evaluate.py
@@ -168,8 +196,7 @@ stages:
       - stages/records.py
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
-      - data/encoders/${item.dataset}/vae.safetensors
-      - data/encoders/${item.dataset}/tdc.safetensors
+      - data/encoders/${item.dataset}/${item.reward}.safetensors
       - data/agents/${item.dataset}/${item.reward}/model.zip
     params:
       - datasets.${item.dataset}
@@ -182,6 +209,34 @@ stages:
       - data/eval/${item.dataset}/${item.reward}/rollouts.mcap
       - reports/eval/${item.dataset}/${item.reward}:
           cache: false
+
+  evaluate_sparse:
+    foreach: ${agent.datasets}
+    do:
+      cmd: python -m stages.evaluate ${item} sparse
+      deps:
+        - stages/evaluate.py
+        - stages/paper.py
+        - stages/agent/policy.py
+        - stages/task
+        - stages/world
+        - stages/encoders/files.py
+        - stages/encoders/networks.py
+        - stages/records.py
+        - data/demos/${item}/frames.parquet
+        - data/demos/${item}/mazes.parquet
+        - data/agents/${item}/sparse/model.zip
+      params:
+        - datasets.${item}
+        - checkpoint_every
+        - task
+        - pairs.split
+        - pairs.fractions
+        - evaluate
+      outs:
+        - data/eval/${item}/sparse/rollouts.mcap
+        - reports/eval/${item}/sparse:
+            cache: false
 
   report:
     cmd: python -m stages.report

@@ -71,7 +71,8 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
 
     first = ran(sh(repo, "dvc", "repro"))
     stages = {s.split("@")[0] for s in first}
-    assert stages == {"demos", "pairs", "tdc", "vae", "analysis", "agent", "evaluate", "report"}
+    assert stages == {"demos", "pairs", "tdc", "vae", "analysis", "agent", "agent_sparse", "evaluate",
+                      "evaluate_sparse", "report"}  # fmt: skip
     assert len(first) == 4 * 5 + 2 * 3 * 2 + 1  # per dataset 5 stages, per agent run 2, the report
     report = (repo / "reports/report.md").read_text()
     assert "not built" not in report and "| 16×16 ×10 |" in report
@@ -80,12 +81,18 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
     sh(repo, "git", "commit", "-qm", "tiny results")
 
     exp = ran(sh(repo, "dvc", "exp", "run", "-S", "checkpoint_every=8"))
-    assert {s.split("@")[0] for s in exp} == {"agent", "evaluate", "report"} and len(exp) == 13
+    assert {s.split("@")[0] for s in exp} == {"agent", "agent_sparse", "evaluate", "evaluate_sparse", "report"}
+    assert len(exp) == 13
     diff = sh(repo, "dvc", "metrics", "diff")
     assert re.search(r"reports/agents/maze16_10k/tdc/metrics\.json\s+checkpoint_every\s+4\s+8", diff), diff
     shown = list(csv.DictReader(io.StringIO(sh(repo, "dvc", "exp", "show", "--csv"))))
     assert {r["params.yaml:checkpoint_every"] for r in shown} == {"4", "8"}  # the baseline and the experiment
     assert all(r["tdc_test_accuracy.maze16_10k"] for r in shown)  # summary.json's headline numbers
+
+    # A retrained TDC reruns what reads it: analyses, the TDC agents and their rollouts, not the others.
+    exp = ran(sh(repo, "dvc", "exp", "run", "-S", "tdc.seed=1"))
+    assert sorted({s.split("@")[0] for s in exp}) == ["agent", "analysis", "evaluate", "report", "tdc"]
+    assert {s.split("@")[1] for s in exp if s.startswith(("agent", "evaluate"))} == {"maze8_10k-tdc", "maze16_10k-tdc"}
 
     remote = tmp_path / "remote"
     sh(repo, "dvc", "remote", "add", "-d", "local", str(remote))
