@@ -74,6 +74,7 @@ LONG_TDC_RUNS = {
     "tdc_paper_budget": "the paper's budget (15 epochs of all 500 000 pairs, full validation), one-cycle at 1e-3, "
     "no augmentation",
     "tdc_long_budget": "15 epochs of 100 000 pairs, one-cycle at 1e-3, no augmentation",
+    "tdc_paper_budget_augmented": "the paper's budget, today's default recipe (one-cycle at 1e-3, augmented)",
 }
 
 
