@@ -275,8 +275,9 @@ def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
         f"- **Table 1.** Our TDC reaches the paper's accuracy on {len(above)} of {len(t1)} datasets"
         f"{' (' + ', '.join(above) + ')' if above else ''}. Our test pairs come from mazes never trained on "
         "(`pairs.split: maze`); the paper drew all pairs from one video. Within a maze the oracle column is exact; "
-        "a pair straddling two mazes is hard (the oracle's rule gets ~57 %, long training a little more), so the "
-        "cross-maze pairs hold the total down, most on 8×8, where more pairs straddle. The default budget is a "
+        "a pair straddling two mazes is hard (the oracle's rule gets ~57 %, training at the paper's budget "
+        "52–68 %), so the cross-maze pairs hold the total down, most on 8×8, where more pairs straddle. The default "
+        "budget is a "
         "fraction of the paper's "
         f"{BUDGET['encoder_epochs']} epochs of {BUDGET['train_pairs']:,} pairs."
     )
