@@ -291,8 +291,8 @@ class Params(Section):
                     f"tdc_by_dataset: needs one entry per dataset ({{}} for none); has {sorted(self.tdc_by_dataset)}, "
                     f"datasets are {sorted(self.datasets)}"
                 )
-            for name, changes in self.tdc_by_dataset.items():
-                build(TdcParams, {**self.tdc.model_dump(), **changes}, f"tdc_by_dataset.{name}")
+            for name in self.tdc_by_dataset:
+                self.tdc_for(name)  # each entry must make valid tdc params
         return self
 
     def dataset(self, name: str) -> DatasetParams:
@@ -303,7 +303,9 @@ class Params(Section):
     def tdc_for(self, name: str) -> TdcParams:
         """The tdc section as dataset `name`'s TDC trains: with its `tdc_by_dataset` entry applied."""
         self.dataset(name)
-        return TdcParams.model_validate({**self.tdc.model_dump(), **self.tdc_by_dataset.get(name, {})})
+        return build(
+            TdcParams, {**self.tdc.model_dump(), **self.tdc_by_dataset.get(name, {})}, f"tdc_by_dataset.{name}"
+        )
 
 
 def _section_at(loc: tuple) -> Any:

@@ -277,8 +277,7 @@ def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
         "(`pairs.split: maze`); the paper drew all pairs from one video. Within a maze the oracle column is exact; "
         "a pair straddling two mazes is hard (the oracle's rule gets ~57 %, training at the paper's budget "
         "52–68 %), so the cross-maze pairs hold the total down, most on 8×8, where more pairs straddle. The default "
-        "budget is a "
-        "fraction of the paper's "
+        "budget is a fraction of the paper's "
         f"{BUDGET['encoder_epochs']} epochs of {BUDGET['train_pairs']:,} pairs."
     )
     if t2:

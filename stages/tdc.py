@@ -31,7 +31,7 @@ from stages.encoders.augment import Dihedral
 from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
-from stages.encoders.report import confusion, confusion_png, recipe_differences, write_curves
+from stages.encoders.report import confusion, confusion_png, write_curves
 from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
@@ -87,8 +87,19 @@ class PairObjective:
 
 
 def differences_from_paper_recipe(params: TdcParams) -> list[str]:
-    """The optimiser's departures (encoders.report.recipe_differences) and the augmentation's."""
-    out = recipe_differences(params)
+    """How the TDC's training departs from the paper's §4.2 (Adam at a constant 1e-4, batch 128, 15
+    epochs of the 500k training pairs, no augmentation); empty for the paper's exact recipe."""
+    out = []
+    if params.schedule == "onecycle":
+        out.append(f"one-cycle learning rate: {params.warmup:.0%} linear warm-up to {params.lr:g}, cosine decay "
+                   "(the paper: constant 0.0001)")  # fmt: skip
+    elif params.lr != 1e-4:
+        out.append(f"learning rate {params.lr:g} (the paper: 0.0001)")
+    if params.batch_size != 128:
+        out.append(f"batch {params.batch_size} (the paper: 128)")
+    if params.epochs != 15 or params.epoch_size:
+        size = f"{params.epoch_size:,} samples" if params.epoch_size else "the whole train split"
+        out.append(f"{params.epochs} epochs of {size} (the paper: 15 of the whole train split)")
     if params.augment == "dihedral":
         out.append("dihedral augmentation: each train pair under one of the grid's 8 rotations and mirror images "
                    "(the paper: none)")  # fmt: skip

@@ -6,10 +6,20 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stages.encoders.augment import Dihedral, dihedral_tables, transform_frames
+from stages.encoders.augment import Dihedral, dihedral_tables
 from stages.expert.oracle import maze_facts
 from stages.records import read_frames
 from stages.world.maze import DIR_TO_VEC, OBJ_AGENT, read_pose
+
+
+def transform_frames(obs: np.ndarray, k: int) -> np.ndarray:
+    """uint8[N, W, W, 3] frames under transform k: a plain numpy reference `Dihedral` is held to."""
+    cells, dirs = dihedral_tables(obs.shape[1])
+    n, w = obs.shape[0], obs.shape[1]
+    out = obs.reshape(n, w * w, 3)[:, cells[k]].reshape(obs.shape).copy()
+    agent = out[..., 0] == OBJ_AGENT
+    out[..., 2][agent] = dirs[k][out[..., 2][agent]]
+    return out
 
 
 @pytest.fixture(scope="module")

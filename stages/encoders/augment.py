@@ -44,16 +44,6 @@ def dihedral_tables(w: int) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(cells), np.stack(dirs)
 
 
-def transform_frames(obs: np.ndarray, k: int) -> np.ndarray:
-    """uint8[N, W, W, 3] frames under transform k (numpy; the reference `Dihedral` is held to)."""
-    cells, dirs = dihedral_tables(obs.shape[1])
-    n, w = obs.shape[0], obs.shape[1]
-    out = obs.reshape(n, w * w, 3)[:, cells[k]].reshape(obs.shape).copy()
-    agent = out[..., 0] == OBJ_AGENT
-    out[..., 2][agent] = dirs[k][out[..., 2][agent]]
-    return out
-
-
 class Dihedral:
     """Applies one random transform per sample to a batch, alike to all frames of the sample."""
 

@@ -1,4 +1,4 @@
-"""What the encoder stages write beside the weights: curves, a confusion matrix, the paper's figures."""
+"""What the encoder stages write beside the weights: curves and a confusion matrix."""
 
 from __future__ import annotations
 
@@ -7,24 +7,6 @@ from pathlib import Path
 import numpy as np
 
 from stages.atomic import atomic_path
-
-
-def recipe_differences(params, paper_lr: float | None = 1e-4) -> list[str]:
-    """How an encoder's optimisation departs from the paper's §4.2 (Adam at 1e-4, batch 128, 15
-    epochs of the 500k training pairs); empty for the paper's exact recipe."""
-    out = []
-    if params.schedule == "onecycle":
-        out.append(f"one-cycle learning rate: {params.warmup:.0%} linear warm-up to {params.lr:g}, cosine decay "
-                   f"(the paper: constant {paper_lr:g})")  # fmt: skip
-    elif paper_lr is not None and params.lr != paper_lr:
-        out.append(f"learning rate {params.lr:g} (the paper: {paper_lr:g})")
-    if params.batch_size != 128:
-        out.append(f"batch {params.batch_size} (the paper: 128)")
-    if params.epochs != 15 or params.epoch_size:
-        size = f"{params.epoch_size:,} samples" if params.epoch_size else "the whole train split"
-        out.append(f"{params.epochs} epochs of {size} (the paper: 15 of the whole train split)")
-    return out
-
 
 CURVE_COLUMNS = ("epoch", "train_loss", "train_acc", "val_loss", "val_acc")
 
