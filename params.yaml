@@ -120,17 +120,21 @@ agent:
   learning_rate: 2.5e-4 # the paper's, decayed linearly to 0
   clip_range: 0.1       # the paper's "gradient clipping at 0.1": the recipe's PPO clip
   ent_coef: 0.01        # recipe
-  vf_coef: 0.5          # recipe
+  vf_coef: 0.5          # SB3's (the paper's PPO code: 1)
+  truncation: bootstrap # a time-limit end bootstrapped from the value (the paper's code: terminal)
   max_grad_norm: 0.5    # recipe
   gamma: 0.99           # recipe
   gae_lambda: 0.95      # recipe (the paper: GAE)
-  policy:               # stages/agent/policy.py: one-hot grid -> 2x2 patches -> Linear, twice -> 128; goal -> 64
-    net: patch          # or conv: full-resolution 3x3 conv, then two stride-2 convs (slower)
-    channels: [32, 64]  # [16, 32] is faster but learns less (8x8 tdc, 1 M steps: 22 checkpoints, 9 mazes against 28, 12)
-    hidden: 128
-    goal_features: 64
+  policy:               # stages/agent/policy.py
+    net: patch          # one-hot grid -> 2x2 patches -> Linear, twice; conv: 3x3 convs at full resolution;
+                        # paper: the paper code's three 3x3 stride-2 convs 64/128/256 and 512 hidden
+    channels: null      # the net's widths; null = its own (patch, conv: [32, 64]; paper: [64, 128, 256])
+    hidden: null        # the grid features; null = the net's own (patch, conv: 128; paper: 512)
+    goal_input: concat  # the goal's features beside the grid's; gru: the goal sets a GRU cell's state (the paper)
+    goal_features: 64   # (concat) the goal's width
+    goal_norm: none     # unit: the goal mean-centred and L2-normalised (the paper's embedding network)
     net_arch: [64]      # SB3's policy and value heads
-    precision: auto     # the extractor in bf16 where the CPU has bf16 units (1.6x faster updates here)
+    precision: auto     # the extractor in bf16 where the CPU has bf16 units
   save_every: 50        # rollouts between resumable checkpoints
   device: cpu           # a network this small runs faster on the CPU than through CUDA
   threads: 0            # torch threads of PPO's updates, 0 = one per core (rollouts run on one)

@@ -231,10 +231,10 @@ def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int) -
     run(repeats, steps, accuracy_steps, threads)
 
 
-def bench_ppo(repeats: int) -> None:
+def bench_ppo(repeats: int, params_path: str = "params.yaml") -> None:
     from stages.agent.bench import bench_ppo as run
 
-    run(repeats)
+    run(repeats, params_path=params_path)
 
 
 BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env, "encoder": bench_encoder, "ppo": bench_ppo}
@@ -249,6 +249,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=20, help="encoder: training steps (batch 128) per repeat")
     parser.add_argument("--accuracy-steps", type=int, default=0, help="encoder: then train both N steps, compare")
     parser.add_argument("--threads", type=int, default=0, help="encoder: torch threads (0: one per core)")
+    parser.add_argument("--params", default="params.yaml", help="ppo: the params file whose agent is measured")
     args = parser.parse_args(argv)
     if args.name == "demos":
         bench_demos(args.repeats, args.mazes, args.workers)
@@ -259,7 +260,7 @@ def main(argv: list[str] | None = None) -> None:
     elif args.name == "encoder":
         bench_encoder(args.repeats, args.steps, args.accuracy_steps, args.threads)
     elif args.name == "ppo":
-        bench_ppo(args.repeats)
+        bench_ppo(args.repeats, args.params)
 
 
 if __name__ == "__main__":

@@ -33,8 +33,9 @@ from stable_baselines3 import PPO
 from tqdm import tqdm
 
 from stages import paper
+from stages.agent.model_file import AgentModelError, load_model, read_run_record
 from stages.atomic import atomic_path, write_json
-from stages.errors import InputError, MissingFileError, run_cli
+from stages.errors import run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.records import ROLLOUT, Frames, read_frames, read_mazes, select_mazes, split_ranges, write_mcap
@@ -42,11 +43,6 @@ from stages.task import MazeSequence, MazeSequenceEnv
 from stages.task.rewards import REWARDS, reward_encoder, task_env
 from stages.world.maze import read_pose
 from stages.world.render import png, render_frames
-
-
-class AgentModelError(InputError, ValueError):
-    """A model file that is not an agent of this dataset, reward and checkpoint spacing."""
-
 
 CONDITIONS = ("train", "heldout", "heldout_sequence")
 #: Figures of one run (one sampler over one condition's episodes).
@@ -328,20 +324,16 @@ def write_gif(path: Path, conditions: list[Condition], episodes: dict[str, list[
 
 
 def load_agent(model_path: Path, dataset: DatasetParams, reward: str, checkpoint_every: int) -> PPO:
-    """The trained model; a clear error if it is not one of this dataset's grid and this reward."""
+    """The trained model, read without unpickling (`model_file`); a clear error if it is not one of this
+    dataset's grid and this reward."""
     model_path = Path(model_path)
-    if not model_path.exists():
-        raise MissingFileError(f"{model_path}: no agent model (run the agent stage first)")
-    model = PPO.load(model_path, device="cpu")
-    run = getattr(model, "maze_run", None)
-    if not isinstance(run, dict):
-        raise AgentModelError(f"{model_path}: not an agent model of this project (no maze_run record)")
+    run = read_run_record(model_path)
     want = {"grid_size": dataset.grid_size, "reward": reward, "checkpoint_every": checkpoint_every}
     wrong = {k: (run.get(k), v) for k, v in want.items() if run.get(k) != v}
     if wrong:
         said = ", ".join(f"{k} {got!r} (expected {exp!r})" for k, (got, exp) in wrong.items())
         raise AgentModelError(f"{model_path}: a model trained with {said}")
-    return model
+    return load_model(model_path, device="cpu")
 
 
 def evaluate_agent(conditions: list[Condition], policy_for: Callable[[Condition], Policy], progress=False):

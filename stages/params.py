@@ -144,17 +144,31 @@ class AnalysisParams(Section):
 class PolicyParams(Section):
     """The agent's network (stages/agent/policy.py): sized so that it does not make PPO slow on a CPU."""
 
-    net: Literal["patch", "conv"] = Field("patch", description="patch: 2×2 patches → Linear, twice; conv: 3 convs")
-    channels: list[int] = Field([32, 64], description="widths C1, C2 of the grid net's two levels")
-    hidden: int = Field(128, ge=1, le=65536, description="the grid's features: flatten → Linear → this")
-    goal_features: int = Field(64, ge=1, le=65536, description="the goal embedding's features: Linear → this")
+    net: Literal["patch", "conv", "paper"] = Field(
+        "patch",
+        description="patch: 2×2 patches → Linear, twice; conv: 3 convs; paper: the paper code's 3 stride-2 convs",
+    )
+    channels: list[int] | None = Field(
+        None, description="the grid net's widths (paper: 3, else 2); null = the net's own"
+    )
+    hidden: int | None = Field(None, ge=1, le=65536, description="flatten → Linear → this; null = the net's own")
+    goal_features: int = Field(64, ge=1, le=65536, description="goal_input concat: the goal's Linear → this")
+    goal_input: Literal["concat", "gru"] = Field(
+        "concat",
+        description="concat: goal features beside the grid's; gru: the goal sets a GRU cell's state (the paper)",
+    )
+    goal_norm: Literal["none", "unit"] = Field(
+        "none", description="unit: goal mean-centred and L2-normalised (the paper)"
+    )
     net_arch: list[int] = Field([64], description="SB3's policy and value MLPs after the features, each layer's width")
     precision: Literal["auto", "fp32", "bf16"] = Field("auto", description="auto: bf16 on bf16 units")
 
     @model_validator(mode="after")
     def _check(self):
-        if len(self.channels) != 2 or min(self.channels) < 1:
-            raise ValueError(f"channels = {self.channels}: must be two positive widths")
+        if self.channels is not None:
+            n = 3 if self.net == "paper" else 2
+            if len(self.channels) != n or min(self.channels) < 1:
+                raise ValueError(f"channels = {self.channels}: net {self.net} takes {n} positive widths (or null)")
         if any(w < 1 for w in self.net_arch):
             raise ValueError(f"net_arch = {self.net_arch}: widths must be positive")
         return self
@@ -174,7 +188,10 @@ class AgentParams(Section):
     learning_rate: float = Field(2.5e-4, ge=0.0, le=1.0, description="Adam, decayed linearly to 0 (the paper)")
     clip_range: float = Field(0.1, ge=0.0, le=10.0, description="PPO clip ε (the paper's 'gradient clipping at 0.1')")
     ent_coef: float = Field(0.01, ge=0.0, le=10.0, description="entropy bonus (recipe)")
-    vf_coef: float = Field(0.5, ge=0.0, le=100.0, description="value loss weight (recipe)")
+    vf_coef: float = Field(0.5, ge=0.0, le=100.0, description="value loss weight (SB3's; the paper's code: 1)")
+    truncation: Literal["bootstrap", "terminal"] = Field(
+        "bootstrap", description="a time-limit end: bootstrapped from the value, or terminal (the paper's code)"
+    )
     max_grad_norm: float = Field(0.5, ge=0.0, le=1e6, description="gradient norm clip (recipe)")
     gamma: float = Field(0.99, ge=0.0, le=1.0, description="discount (recipe)")
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="GAE λ (the paper uses GAE; λ from the recipe)")

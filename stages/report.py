@@ -323,6 +323,38 @@ def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
     return "\n".join(out)
 
 
+def experiment_tables(root: Path) -> str:
+    """Every committed experiment's runs.tsv (stages/runs.py) as mean ± std over its seeds."""
+    from stages.runs import read_runs, summarise
+
+    parts = []
+    for path in sorted((root / EXPERIMENTS).glob("*/runs.tsv")):
+        rows = read_runs(path)
+        columns = {
+            "best max checkpoint": "max_checkpoint_best", "final max checkpoint": "max_checkpoint_final",
+            "steps per solved maze (final)": "steps_per_maze_final", "expert": "expert_steps_per_maze",
+            "train mazes solved": "train_mazes_solved", "held-out solved": "heldout_solved",
+            "held-out solved, sampled": "heldout_solved_sampled", "steps/s": "steps_per_second",
+        }  # fmt: skip
+        stats = {c: summarise(rows, c) for c in columns.values()}
+        keys = sorted({(r["dataset"], r["reward"], r["variant"]) for r in rows})
+
+        def cell(column, key, stats=stats):
+            if key not in stats[column]:
+                return "–"
+            mean, std, n = stats[column][key]
+            pct = column.startswith("heldout")
+            value = f"{100 * mean:.0f} %" if pct else f"{mean:,.3g}" if mean < 1000 else f"{mean:,.0f}"
+            return value if n == 1 else f"{value} ± {100 * std:.0f}" if pct else f"{value} ± {std:.2g}"
+
+        runs = summarise(rows, "timesteps")
+        body = [[*k, runs[k][2], *(cell(c, k) for c in columns.values())] for k in keys]
+        name = path.parent.relative_to(root)
+        parts.append(f"`{name}/runs.tsv` (one row per run; its README says how they were made):\n\n"
+                     + table(["dataset", "reward", "variant", "runs", *columns], body))  # fmt: skip
+    return "\n\n".join(parts) or "_None committed._"
+
+
 def run_report(params: Params, root: Path = Path("."), out_md: Path | None = None) -> dict:
     """Write reports/report.md, its figures and reports/summary.json; returns the summary."""
     root = Path(root)
@@ -363,6 +395,7 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,
+        "## Experiments: runs tables (mean ± std over seeds)\n\n" + experiment_tables(root),
         "## Reading\n\n" + reading(summary, budget_summaries, params),
     ]
     with atomic_path(out_md) as tmp:

@@ -10,7 +10,8 @@ import torch
 from stable_baselines3 import PPO
 from tiny import write_encoder
 
-from stages.agent.train import REWARDS, TrainingLog, make_env, make_ppo, run_agent
+from stages.agent.model_file import load_model
+from stages.agent.train import REWARDS, PhaseTimer, TrainingLog, make_env, make_ppo, run_agent
 from stages.encoders import EncoderFileError
 from stages.params import AgentParams, ParamsError, PolicyParams, TaskParams, parse_params
 from stages.records import read_mazes
@@ -67,22 +68,137 @@ def test_sparse_policy_sees_the_grid_only_and_embedding_policies_the_goal(world)
     assert make_ppo(tdc, TINY).policy.features_extractor.features_dim == 16 + 8
 
 
-@pytest.mark.parametrize("net", ["patch", "conv"])
-def test_the_extractor_in_bf16_is_the_fp32_one_rounded(net):
+def grid_goal_space(size=8, d=8):
     from gymnasium import spaces
 
+    return spaces.Dict(
+        {"grid": spaces.Box(0, 255, (3, size, size), np.uint8), "goal": spaces.Box(-1, 1, (d,), np.float32)}
+    )
+
+
+def random_obs(b=4, size=8, d=8):
+    grid = torch.stack([torch.randint(0, v, (b, size, size)) for v in (11, 6, 4)], dim=1).float()
+    return {"grid": grid, "goal": torch.randn(b, d)}
+
+
+NET_VARIANTS = [
+    dict(net="patch"), dict(net="conv"), dict(net="paper"), dict(net="patch", goal_input="gru"),
+    dict(net="paper", goal_input="gru", goal_norm="unit"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("kw", NET_VARIANTS, ids=lambda kw: "-".join(kw.values()))
+def test_the_extractor_in_bf16_is_the_fp32_one_rounded(kw):
     from stages.agent.policy import GridGoalExtractor
 
-    space = spaces.Dict({"grid": spaces.Box(0, 255, (3, 8, 8), np.uint8), "goal": spaces.Box(-1, 1, (8,), np.float32)})
     torch.manual_seed(0)
-    fp32 = GridGoalExtractor(space, net=net)
-    bf16 = GridGoalExtractor(space, net=net, bf16=True)
+    fp32 = GridGoalExtractor(grid_goal_space(), **kw)
+    bf16 = GridGoalExtractor(grid_goal_space(), **kw, bf16=True)
     bf16.load_state_dict(fp32.state_dict())
-    grid = torch.stack([torch.randint(0, v, (4, 8, 8)) for v in (11, 6, 4)], dim=1).float()
-    obs = {"grid": grid, "goal": torch.randn(4, 8)}
+    obs = random_obs()
     out = bf16(obs)
-    assert out.dtype == torch.float32 and out.shape == (4, 128 + 64)
+    hidden = 512 if kw["net"] == "paper" else 128
+    assert out.dtype == torch.float32 and out.shape == (4, hidden + (64 if kw.get("goal_input") != "gru" else 0))
     torch.testing.assert_close(out, fp32(obs), atol=0.05, rtol=0.05)
+
+
+@pytest.mark.parametrize("size", [8, 16])
+def test_the_paper_net_is_its_embedding_and_stride_2_convolutions(size):
+    """The one-hot im2col net computes the paper code's net: per-channel embeddings to 8 (folded into the
+    first layer's weights), three conv 3×3 stride 2 with zero padding, ReLU each."""
+    from torch import nn
+
+    from stages.agent.policy import OFFSETS, GridGoalExtractor
+    from stages.encoders.networks import VOCAB
+
+    torch.manual_seed(0)
+    ours = GridGoalExtractor(grid_goal_space(size), net="paper", channels=(6, 5, 4), hidden=7)
+    embed = [nn.Embedding(v, 8) for v in VOCAB]
+    convs = [nn.Conv2d(24, 6, 3, 2, 1), nn.Conv2d(6, 5, 3, 2, 1), nn.Conv2d(5, 4, 3, 2, 1)]
+    with torch.no_grad():
+        # Layer 1 of ours reads [window cell (dy, dx), one-hot plane]; the reference's conv reads the
+        # embeddings: its weights through the embedding tables are ours.
+        w = convs[0].weight.permute(2, 3, 1, 0)  # [3, 3, 24, out]
+        table = torch.zeros(24, 21)
+        for c, e in enumerate(embed):
+            table[8 * c : 8 * c + 8, OFFSETS[c] : OFFSETS[c] + VOCAB[c]] = e.weight.T
+        ours.strided[0].weight.copy_(torch.einsum("yxeo,ep->oyxp", w, table).reshape(6, -1))
+        ours.strided[0].bias.copy_(convs[0].bias)
+        for layer, conv in zip(ours.strided[1:], convs[1:]):
+            layer.weight.copy_(conv.weight.permute(0, 2, 3, 1).reshape(conv.out_channels, -1))
+            layer.bias.copy_(conv.bias)
+    obs = random_obs(3, size)
+    codes = obs["grid"].long()
+    x = torch.cat([e(codes[:, c]) for c, e in enumerate(embed)], dim=-1).permute(0, 3, 1, 2)
+    for conv in convs:
+        x = torch.relu(conv(x))
+    torch.testing.assert_close(ours.grid_features(obs["grid"]), x.permute(0, 2, 3, 1), atol=1e-5, rtol=1e-5)
+
+
+def test_the_unit_goal_is_centred_and_normalised_and_the_gru_reads_it():
+    from stages.agent.policy import GridGoalExtractor, unit_goal
+
+    g = unit_goal(torch.randn(5, 8) * 3 + 1)
+    torch.testing.assert_close(g.mean(dim=1), torch.zeros(5), atol=1e-6, rtol=0)
+    torch.testing.assert_close(g.norm(dim=1), torch.ones(5))
+    assert unit_goal(torch.zeros(2, 8)).abs().sum() == 0  # no checkpoint left: stays zero
+    torch.manual_seed(0)
+    gru = GridGoalExtractor(grid_goal_space(), goal_input="gru", goal_norm="unit")
+    obs = random_obs()
+    scaled = {"grid": obs["grid"], "goal": obs["goal"] * 5 + 2}  # the same goal once normalised
+    torch.testing.assert_close(gru(obs), gru(scaled))
+    other = {"grid": obs["grid"], "goal": obs["goal"].flip(0)}
+    assert not torch.allclose(gru(obs), gru(other))  # the goal acts on the features
+
+
+def truncation_buffer(world, truncation):
+    """A PPO rollout of a policy that always plays `done` (nothing moves) for time_limit + 4 steps: the
+    rewards SB3 stores (a bootstrapped time-limit end adds γ·V(last observation) to its reward) and dones."""
+    ds, demos, encoders = world[8]
+    env = make_env(ds, "tdc", 4, TASK, 1, demos, encoders["tdc"], truncation)
+    params = TINY.model_copy(update=dict(n_envs=1, n_steps=TASK.time_limit + 4, n_minibatches=1))
+    model = make_ppo(env, params)
+    with torch.no_grad():  # always `done` (6), and a value of 1 everywhere
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.copy_(torch.tensor([-1e9] * 6 + [0.0]))
+        model.policy.value_net.weight.zero_()
+        model.policy.value_net.bias.fill_(1.0)
+    model._setup_learn(params.n_steps, callback=None)
+    callback = PhaseTimer()
+    callback.init_callback(model)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, params.n_steps)  # env as PPO wraps it
+    buf = model.rollout_buffer
+    return buf.rewards[:, 0], buf.episode_starts[:, 0]
+
+
+@pytest.mark.parametrize("truncation", ["bootstrap", "terminal"])
+def test_a_time_limit_end_is_bootstrapped_or_terminal(world, truncation):
+    rewards, starts = truncation_buffer(world, truncation)
+    end = TASK.time_limit - 1  # the step whose action ends the episode: no progress in time_limit steps
+    assert starts[end + 1] == 1 and starts[1 : end + 1].sum() == 0  # the next step starts an episode
+    assert rewards[:end].tolist() == [0.0] * end  # nothing paid before
+    expected = TINY.gamma * 1.0 if truncation == "bootstrap" else 0.0  # γ·V(last obs), V = 1
+    assert rewards[end] == pytest.approx(expected)
+
+
+@pytest.mark.parametrize(
+    "policy", [dict(net="paper", channels=[4, 4, 8], hidden=16), dict(goal_input="gru", goal_norm="unit")],
+    ids=["paper-net", "gru-unit-goal"],
+)  # fmt: skip
+def test_each_policy_option_trains_through_the_stage_reproducibly(world, tmp_path, policy):
+    params = TINY.model_copy(
+        update=dict(total_timesteps=128, truncation="terminal", vf_coef=1.0,
+                    policy=TINY.policy.model_copy(update=policy))
+    )  # fmt: skip
+    runs = []
+    for k in range(2):
+        m = train(world, tmp_path / str(k), "tdc", params=params)
+        runs.append((curves(tmp_path / str(k) / "tdc"), (tmp_path / str(k) / "tdc/model.zip").read_bytes()))
+    assert m["timesteps"] == 128 and runs[0] == runs[1]
+    loaded = load_model(tmp_path / "0/tdc/model.zip")
+    extractor = loaded.policy.features_extractor
+    assert (extractor.net, extractor.goal_input) == (policy.get("net", "patch"), policy.get("goal_input", "concat"))
+    assert loaded.vf_coef == 1.0
 
 
 def logged_row(env, actions):
@@ -178,10 +294,10 @@ def test_same_params_give_the_same_curves_and_model(world, tmp_path):
         runs.append((curves(out), (out / "model.zip").read_bytes()))
     assert runs[0][0] == runs[1][0]  # every column but steps_per_second
     assert runs[0][1] == runs[1][1]
-    # Bytes that would differ in another process (the reprs' memory addresses) are cut; the model loads.
+    # No pickle in the file (nor the memory addresses of its reprs, which differ between processes).
     with zipfile.ZipFile(tmp_path / "0/tdc/model.zip") as z:
-        assert b" at 0x" not in z.read("data") and b"DictRolloutBuffer" in z.read("data")
-    assert PPO.load(tmp_path / "0/tdc/model.zip").num_timesteps == 128
+        assert b":serialized:" not in z.read("data") and b" at 0x" not in z.read("data")
+    assert load_model(tmp_path / "0/tdc/model.zip").num_timesteps == 128
 
 
 def test_bad_agent_params_fail_at_load_naming_the_key():
@@ -194,7 +310,10 @@ def test_bad_agent_params_fail_at_load_naming_the_key():
         ({"n_minibatches": 3}, r"agent\.n_minibatches = 3: must divide n_envs × n_steps = 2048"),
         ({"clip_range": -0.1}, r"agent\.clip_range = -0\.1: must be greater than or equal to 0"),
         ({"datasets": ["maze16"]}, r"agent\.datasets: \['maze16'\] not in datasets"),
-        ({"policy": {"net": "mlp"}}, r"agent\.policy\.net = 'mlp': must be 'patch' or 'conv'"),
+        ({"policy": {"net": "mlp"}}, r"agent\.policy\.net = 'mlp': must be 'patch', 'conv' or 'paper'"),
+        ({"policy": {"net": "paper", "channels": [8, 8]}}, r"agent\.policy\.channels = \[8, 8\]: net paper takes 3"),
+        ({"policy": {"goal_input": "film"}}, r"agent\.policy\.goal_input = 'film': must be 'concat' or 'gru'"),
+        ({"truncation": "cut"}, r"agent\.truncation = 'cut': must be 'bootstrap' or 'terminal'"),
         ({"lr": 1e-3}, r"agent: unknown key\(s\) \['lr'\]"),
     ]:
         raw = copy.deepcopy(good)

@@ -16,6 +16,7 @@ is timed apart: it happens once per run, not per step.
 from __future__ import annotations
 
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -67,10 +68,10 @@ def timed_learn(model: PPO, steps: int, threads: int) -> tuple[float, float, flo
     return model.num_timesteps / (time.perf_counter() - t), timer.rollout_seconds, timer.update_seconds
 
 
-def bench_ppo(repeats: int, ours_steps: int = 65_536, reference_steps: int = 8192) -> None:
+def bench_ppo(repeats: int, ours_steps: int = 65_536, reference_steps: int = 8192, params_path="params.yaml") -> None:
     from stages.agent.train import make_env
 
-    params = load_params()
+    params = load_params(params_path)
     name = "maze16_10k"
     paths = DatasetPaths(name)
     agent = params.agent.model_copy(update={"n_envs": 16})
@@ -78,15 +79,19 @@ def bench_ppo(repeats: int, ours_steps: int = 65_536, reference_steps: int = 819
     if not paths.demos.exists():
         raise SystemExit(f"{paths.demos} missing: run `dvc repro demos@{name}` first")
     encoder_path = paths.encoder("tdc")
-    if not encoder_path.exists():
-        from stages.bench import tdc_network_encoder
+    scratch = tempfile.TemporaryDirectory()
+    if not encoder_path.exists():  # the stage's TDC network with random weights, saved as the stage saves one
         from stages.encoders import save_encoder
+        from stages.encoders.networks import NetConfig, build_network
 
-        encoder = tdc_network_encoder(params)
-        encoder_path = Path("/tmp/bench-random-tdc.pt")
-        save_encoder(encoder_path, encoder.network, encoder.config, {})
+        t_ = params.tdc
+        cfg = NetConfig("tdc", 16, t_.channels, t_.embedding_dim, t_.downsample, classes=len(params.pairs.buckets))
+        torch.manual_seed(0)
+        encoder_path = Path(scratch.name) / "random-tdc.safetensors"
+        save_encoder(encoder_path, build_network(cfg), cfg, {})
     t = time.perf_counter()
-    env = make_env(params.dataset(name), "tdc", params.checkpoint_every, params.task, 16, paths.demos, encoder_path)
+    dataset, task = params.dataset(name), params.task
+    env = make_env(dataset, "tdc", params.checkpoint_every, task, 16, paths.demos, encoder_path, agent.truncation)
     setup = time.perf_counter() - t
     rows: dict[str, list[tuple[float, float, float]]] = {"reference": [], "ours": []}
     for _ in range(repeats):
@@ -104,7 +109,7 @@ def bench_ppo(repeats: int, ours_steps: int = 65_536, reference_steps: int = 819
     )
     labels = {
         "reference": "reference: minigrid DummyVecEnv + the paper code's policy net",
-        "ours": f"ours: sequence task, tdc reward ({encoder_path}) + GridGoalExtractor",
+        "ours": f"ours: sequence task, tdc reward, {agent.policy.net} net, goal {agent.policy.goal_input}",
     }
     for k, v in rows.items():
         rollout = statistics.median(r[1] / (r[1] + r[2]) for r in v)

@@ -1,33 +1,38 @@
-"""The agent's features extractor: the maze grid through a small net, the goal embedding through a
-linear layer, concatenated (SB3 `MultiInputPolicy`, `features_extractor_class=GridGoalExtractor`).
+"""The agent's features extractor: the maze grid through a small net, the goal embedding joined to it
+(SB3 `MultiInputPolicy`, `features_extractor_class=GridGoalExtractor`).
 
-Shapes (B observations, W = grid size, C1, C2 = `channels`, d = embedding size):
+Shapes (B observations, W = grid size, d = embedding size):
 
     grid     float[B, 3, W, W]      minigrid's (object, colour, state) codes; SB3's `VecTransposeImage`
                                     puts the channels first, `normalize_images=False` keeps the codes
     one-hot  21 planes per cell     11 objects + 6 colours + 4 states
-    net "patch" (default):
-      2×2 patches → Linear → C1, ReLU        [B, W/2, W/2, C1]
-      2×2 patches → Linear → C2, ReLU        [B, W/4, W/4, C2]
-      flatten → Linear → hidden, ReLU
-    net "conv" (the larger reference):
-      conv 3×3 → C1, ReLU; conv 3×3 stride 2 → C2, ReLU; conv 3×3 stride 2 → C2, ReLU (full resolution first)
-      flatten → Linear → hidden, ReLU
-    goal     float[B, d] → Linear → goal_features, ReLU   (the next checkpoint's φ; absent for sparse)
-    out      concat: hidden + goal_features
+    net "patch" (default, channels C1, C2):
+      2×2 patches → Linear → C1, ReLU; 2×2 patches → Linear → C2, ReLU; flatten → Linear → hidden, ReLU
+    net "conv" (C1, C2): conv 3×3 → C1; conv 3×3 stride 2 → C2; conv 3×3 stride 2 → C2 (ReLU each)
+    net "paper" (the paper's PPO code, C1, C2, C3 = 64, 128, 256, hidden 512): three conv 3×3 stride 2,
+      flatten → Linear → hidden; its per-channel embedding to 8 is a linear map of the one-hot code,
+      folded into the first conv's weights (the same functions)
+    goal     float[B, d], the next checkpoint's φ (absent for sparse); goal_norm "unit": mean-centred and
+             L2-normalised first, as the paper's embedding network outputs φ
+    goal_input "concat": out = [grid features, ReLU(Linear(goal) → goal_features)]
+    goal_input "gru" (the paper's "hidden state set to the next checkpoint embedding"):
+             out = GRUCell(input = grid features, state = Linear(goal) → hidden): the goal gates the
+             grid features multiplicatively. The state is set from the goal at every step, so nothing
+             recurs and PPO needs no recurrent buffer; the projection gives VAE (d = 32) and TDC (d = 256)
+             agents the same width.
 
-Why "patch": the one-hot code fed to a linear map is the same as a per-channel `nn.Embedding`, but
-its backward pass is far cheaper on a CPU (no scatter-add); and a 2×2 stride-2 convolution is a
-linear map of each 2×2 patch, which as a plain matrix product on channels-last tensors costs a
-fraction of a convolution call at these sizes (oneDNN's small convolutions, forward and backward,
-were most of PPO's update). No cell is skipped: every cell is in exactly one patch. With `bf16` the
-extractor runs under bf16 autocast (its output cast back to fp32), in rollouts and updates alike.
+Why one-hot and matrix products: a one-hot code fed to a linear map is the same as `nn.Embedding`, but
+its backward pass is far cheaper on a CPU (no scatter-add); a stride-2 convolution is a linear map of
+each window, which as one matrix product on channels-last tensors costs a fraction of oneDNN's small
+convolutions (most of PPO's update). With `bf16` the extractor runs under bf16 autocast (its output
+cast back to fp32), in rollouts and updates alike.
 """
 
 from __future__ import annotations
 
 import gymnasium
 import torch
+import torch.nn.functional as F
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
@@ -36,7 +41,11 @@ from stages.encoders.networks import VOCAB
 #: Where each observation channel's codes start in a cell's one-hot planes: objects 0-10, colours 11-16, states 17-20.
 OFFSETS = (0, VOCAB[0], VOCAB[0] + VOCAB[1])
 ONE_HOT = sum(VOCAB)
-NETS = ("patch", "conv")
+NETS = ("patch", "conv", "paper")
+GOAL_INPUTS = ("concat", "gru")
+GOAL_NORMS = ("none", "unit")
+#: Each net's widths and hidden size where params leave them unset (None).
+NET_DEFAULTS = {"patch": ((32, 64), 128), "conv": ((32, 64), 128), "paper": ((64, 128, 256), 512)}
 
 
 def patches(x: torch.Tensor) -> torch.Tensor:
@@ -45,61 +54,107 @@ def patches(x: torch.Tensor) -> torch.Tensor:
     return x.view(b, h // 2, 2, w // 2, 2, c).transpose(2, 3).reshape(b, h // 2, w // 2, 4 * c)
 
 
+def windows3x3(x: torch.Tensor) -> torch.Tensor:
+    """[B, H, W, C] → [B, ⌈H/2⌉, ⌈W/2⌉, 9·C]: the 3×3 windows of a stride-2 convolution with zero padding 1,
+    each window's cells side by side (im2col on channels-last tensors)."""
+    x = F.pad(x, (0, 0, 1, 1, 1, 1))
+    b, h, w, c = x.shape
+    rows, cols = (h - 1) // 2, (w - 1) // 2
+    s = x.stride()
+    win = x.as_strided((b, rows, cols, 3, 3, c), (s[0], 2 * s[1], 2 * s[2], s[1], s[2], s[3]))
+    return win.reshape(b, rows, cols, 9 * c)
+
+
+def unit_goal(goal: torch.Tensor) -> torch.Tensor:
+    """Mean-centred, L2-normalised rows (an all-zero goal, after the last checkpoint, stays zero)."""
+    g = goal - goal.mean(dim=1, keepdim=True)
+    return g / g.norm(dim=1, keepdim=True).clamp_min(1e-8)
+
+
 class GridGoalExtractor(BaseFeaturesExtractor):
-    """Dict(grid, [goal]) → float[B, hidden (+ goal_features)]."""
+    """Dict(grid, [goal]) → float[B, features_dim]."""
 
     def __init__(
         self,
         observation_space: gymnasium.spaces.Dict,
         net: str = "patch",
-        channels: tuple[int, int] = (32, 64),
-        hidden: int = 128,
+        channels: tuple[int, ...] | None = None,
+        hidden: int | None = None,
         goal_features: int = 64,
+        goal_input: str = "concat",
+        goal_norm: str = "none",
         bf16: bool = False,
     ):
         grid = observation_space["grid"]
         if len(grid.shape) != 3 or grid.shape[0] != 3 or grid.shape[1] != grid.shape[2]:
             raise ValueError(f"grid observations must be channel-first [3, W, W] (VecTransposeImage), got {grid.shape}")
-        if net not in NETS:
-            raise ValueError(f"net = {net!r}: must be one of {list(NETS)}")
+        for name, value, allowed in (("net", net, NETS), ("goal_input", goal_input, GOAL_INPUTS),
+                                     ("goal_norm", goal_norm, GOAL_NORMS)):  # fmt: skip
+            if value not in allowed:
+                raise ValueError(f"{name} = {value!r}: must be one of {list(allowed)}")
+        channels = tuple(channels or NET_DEFAULTS[net][0])
+        hidden = hidden or NET_DEFAULTS[net][1]
+        if len(channels) != (3 if net == "paper" else 2):
+            raise ValueError(f"channels = {list(channels)}: net {net!r} takes {3 if net == 'paper' else 2} widths")
         size = grid.shape[1]
         if size % 4:
             raise ValueError(f"grid side {size}: two halvings need a multiple of 4")
         has_goal = "goal" in observation_space.spaces
-        super().__init__(observation_space, hidden + (goal_features if has_goal else 0))
-        (c1, c2), side = channels, size // 4
-        self.net = net
+        features = hidden + (goal_features if has_goal and goal_input == "concat" else 0)
+        super().__init__(observation_space, features)
+        self.net, self.goal_input, self.goal_norm = net, goal_input, goal_norm
         # bf16 autocast of the extractor (outputs back to fp32 for SB3's heads), in rollouts and updates
         # alike, so that PPO's first-epoch probability ratio is 1.
         self.dtype = torch.bfloat16 if bf16 else torch.float32
+        # A code's one-hot plane in each channel's block (the three channels' planes side by side).
+        self.register_buffer("offsets", torch.tensor(OFFSETS), persistent=False)
         if net == "patch":
+            c1, c2 = channels
             self.cells = nn.Sequential(nn.Linear(4 * ONE_HOT, c1), nn.ReLU())
             self.quads = nn.Sequential(nn.Linear(4 * c1, c2), nn.ReLU())
-            # A patch's 12 codes (4 cells × 3 channels, in `patches` order) index its 4·21 one-hot planes.
-            cell = torch.arange(4).repeat_interleave(3) * ONE_HOT
-            self.register_buffer("patch_offsets", cell + torch.tensor(OFFSETS).repeat(4), persistent=False)
-        else:
+            flat = c2 * (size // 4) ** 2
+        elif net == "conv":
+            c1, c2 = channels
             self.convs = nn.Sequential(
                 nn.Conv2d(ONE_HOT, c1, 3, padding=1), nn.ReLU(),
                 nn.Conv2d(c1, c2, 3, stride=2, padding=1), nn.ReLU(),
                 nn.Conv2d(c2, c2, 3, stride=2, padding=1), nn.ReLU(),
             )  # fmt: skip
-            self.register_buffer("offsets", torch.tensor(OFFSETS).view(1, 3, 1, 1), persistent=False)
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(c2 * side * side, hidden), nn.ReLU())
-        self.goal_net = None
+            flat = c2 * (size // 4) ** 2
+        else:
+            widths, side = (ONE_HOT, *channels), size
+            self.strided = nn.ModuleList(nn.Linear(9 * a, b) for a, b in zip(widths, widths[1:]))
+            for _ in channels:
+                side = (side + 1) // 2
+            flat = channels[-1] * side * side
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU())
+        self.goal_net = self.gru = None
         if has_goal:
-            self.goal_net = nn.Sequential(nn.Linear(observation_space["goal"].shape[0], goal_features), nn.ReLU())
+            d = observation_space["goal"].shape[0]
+            if goal_input == "concat":
+                self.goal_net = nn.Sequential(nn.Linear(d, goal_features), nn.ReLU())
+            else:
+                self.goal_net = nn.Linear(d, hidden)
+                self.gru = nn.GRUCell(hidden, hidden)
+
+    def one_hot(self, codes: torch.Tensor) -> torch.Tensor:
+        """int[..., 3] codes → [..., 21] one-hot planes (the extractor's dtype)."""
+        out = torch.zeros(*codes.shape[:-1], ONE_HOT, device=codes.device, dtype=self.dtype)
+        return out.scatter_(-1, codes + self.offsets, 1.0)
 
     def grid_features(self, grid: torch.Tensor) -> torch.Tensor:
-        codes = grid.long()
-        b, _, w, _ = codes.shape
+        """The grid net's output, float[B, ...] (`fc` flattens it)."""
+        codes = grid.long().permute(0, 2, 3, 1)  # [B, W, W, 3], channels last
         if self.net == "conv":
-            one_hot = torch.zeros(b, ONE_HOT, w, w, device=grid.device, dtype=self.dtype)
-            return self.convs(one_hot.scatter_(1, codes + self.offsets, 1.0))
+            return self.convs(self.one_hot(codes).permute(0, 3, 1, 2))
+        if self.net == "paper":
+            x = self.one_hot(codes)
+            for layer in self.strided:
+                x = F.relu(layer(windows3x3(x)))
+            return x
         # The codes (small) go to patch order first, so the one-hot is built where the matmul reads it.
-        codes = patches(codes.permute(0, 2, 3, 1)) + self.patch_offsets  # [B, W/2, W/2, 12]
-        one_hot = torch.zeros(b, w // 2, w // 2, 4 * ONE_HOT, device=grid.device, dtype=self.dtype)
-        one_hot.scatter_(3, codes, 1.0)
+        b, w = codes.shape[0], codes.shape[1]
+        one_hot = self.one_hot(patches(codes).view(b, w // 2, w // 2, 4, 3)).flatten(3)  # [B, W/2, W/2, 84]
         return self.quads(patches(self.cells(one_hot)))
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -110,4 +165,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         features = self.fc(self.grid_features(obs["grid"]))
         if self.goal_net is None:
             return features
-        return torch.cat([features, self.goal_net(obs["goal"])], dim=1)
+        goal = unit_goal(obs["goal"]) if self.goal_norm == "unit" else obs["goal"]
+        if self.gru is None:
+            return torch.cat([features, self.goal_net(goal)], dim=1)
+        return self.gru(features, self.goal_net(goal))

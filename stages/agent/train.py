@@ -22,13 +22,10 @@ replaces.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import math
 import os
-import re
 import time
-import zipfile
 from collections import deque
 from pathlib import Path
 
@@ -36,11 +33,10 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.utils import LinearSchedule
 from tqdm import tqdm
 
 from stages import paper
-from stages.agent.policy import GridGoalExtractor
+from stages.agent.model_file import load_model, policy_kwargs, run_record, save_model, schedules
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, write_json
 from stages.encoders.data import fingerprint
@@ -63,12 +59,12 @@ WINDOW = 16
 
 def make_env(
     dataset: DatasetParams, reward: str, checkpoint_every: int, task: TaskParams, n_envs: int,
-    demos_dir: Path, encoder_path: Path | None,
+    demos_dir: Path, encoder_path: Path | None, truncation: str = "bootstrap",
 ) -> SB3VecEnv:  # fmt: skip
-    """The training task of one reward, as SB3 takes it."""
+    """The training task of one reward, as SB3 takes it; `truncation` as `agent.truncation`."""
     encoder = reward_encoder(dataset, reward, encoder_path)
     sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every)
-    return SB3VecEnv(task_env(sequence, encoder, task, n_envs))
+    return SB3VecEnv(task_env(sequence, encoder, task, n_envs), bootstrap_truncation=truncation == "bootstrap")
 
 
 def update_threads(params: AgentParams) -> int:
@@ -86,7 +82,7 @@ def policy_bf16(precision: str, device: str) -> bool:
 def ppo_settings(params: AgentParams) -> dict:
     """SB3 PPO's keyword arguments for the paper's settings (params.agent), policy aside."""
     return dict(
-        learning_rate=LinearSchedule(params.learning_rate, 0.0, 1.0),  # decayed linearly to 0 (the paper)
+        learning_rate=schedules(params)["learning_rate"],
         n_steps=params.n_steps,
         batch_size=params.batch_size,
         n_epochs=params.n_epochs,
@@ -104,24 +100,8 @@ def ppo_settings(params: AgentParams) -> dict:
 
 def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     """SB3 PPO with the paper's settings and our features extractor."""
-    p = params.policy
-    model = PPO(
-        "MultiInputPolicy",
-        env,
-        policy_kwargs={
-            "features_extractor_class": GridGoalExtractor,
-            "features_extractor_kwargs": {
-                "channels": tuple(p.channels),
-                "net": p.net,
-                "hidden": p.hidden,
-                "goal_features": p.goal_features,
-                "bf16": policy_bf16(p.precision, params.device),
-            },  # fmt: skip
-            "normalize_images": False,  # the grid holds category codes, not pixels
-            "net_arch": list(p.net_arch),
-        },
-        **ppo_settings(params),
-    )
+    bf16 = policy_bf16(params.policy.precision, params.device)
+    model = PPO("MultiInputPolicy", env, policy_kwargs=policy_kwargs(params.policy, bf16), **ppo_settings(params))
     model.observation_space.seed(params.seed)  # its generator state is saved with the model
     return model
 
@@ -243,28 +223,6 @@ def _file_digest(path: Path | None) -> str | None:
     return hashlib.md5(Path(path).read_bytes()).hexdigest() if path is not None else None
 
 
-def save_model(model: PPO, path: Path) -> None:
-    """model.zip, atomically, the same bytes for the same model in any process: without the wall-clock
-    start time SB3 would store (`exclude`), then `reproducible_zip`."""
-    raw = io.BytesIO()
-    model.save(raw, exclude=["start_time"])
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(reproducible_zip(raw.getvalue()))
-
-
-def reproducible_zip(saved: bytes) -> bytes:
-    """An SB3 save with its zip entries dated 1980-01-01 and the memory addresses ("at 0x7f...") cut
-    from the readable reprs in its `data` entry (SB3 loads the ":serialized:" values, never those)."""
-    out = io.BytesIO()
-    with zipfile.ZipFile(io.BytesIO(saved)) as src, zipfile.ZipFile(out, "w") as dst:
-        for entry in src.infolist():
-            body = src.read(entry)
-            if entry.filename == "data":
-                body = re.sub(rb" at 0x[0-9a-f]+", b"", body)
-            dst.writestr(zipfile.ZipInfo(entry.filename, date_time=(1980, 1, 1, 0, 0, 0)), body)
-    return out.getvalue()
-
-
 def run_agent(
     dataset_name: str,
     dataset: DatasetParams,
@@ -283,7 +241,7 @@ def run_agent(
     model_path, report_dir = Path(model_path), Path(report_dir)
     threads = update_threads(params)
     torch.set_num_threads(threads)  # the checkpoints' embedding too
-    env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path)
+    env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation)
     mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
     # What a resume file must match to be resumed from: every input that changes the run.
     key = fingerprint(
@@ -301,14 +259,17 @@ def run_agent(
     if resume_zip.exists() and resume_json.exists():
         state = json.loads(resume_json.read_text())
         if state.get("fingerprint") == key:
-            model = PPO.load(resume_zip, env=env, device=params.device)
+            model = load_model(resume_zip, env=env, device=params.device)
             rows, spent = state["rows"], state["spent"]
             if progress:
                 print(f"resuming from {resume_zip} at {model.num_timesteps:,} steps")
     if model is None:
         model = make_ppo(env, params)
-    model.maze_run = {"dataset": dataset_name, "grid_size": dataset.grid_size, "reward": reward,
-                      "checkpoint_every": checkpoint_every}  # fmt: skip
+    goal = env.observation_space.spaces.get("goal")
+    bf16 = model.policy.features_extractor.dtype == torch.bfloat16
+    model.maze_run = run_record(
+        dataset_name, dataset.grid_size, reward, checkpoint_every, params, bf16, goal and goal.shape[0]
+    )
     setup_seconds = time.perf_counter() - t0
 
     t_train = time.perf_counter()

@@ -4,7 +4,8 @@ SB3 does not take gymnasium vector envs, and the two disagree on autoreset:
 gymnasium's NEXT_STEP returns the last observation of an episode and resets on
 the following step; SB3 wants the reset observation at once, the last one in
 `info["terminal_observation"]`, and `info["TimeLimit.truncated"]` on
-truncations (so PPO bootstraps them). The adapter resets ended envs through
+truncations (so PPO bootstraps them; `bootstrap_truncation=False` leaves it
+False, so a time-limit end is terminal, as in the paper's PPO code). The adapter resets ended envs through
 `reset(options={"reset_mask": done})` in the same step and reshapes gymnasium's
 dict-of-arrays infos into SB3's list of per-env dicts.
 """
@@ -35,11 +36,12 @@ def _put(obs, fresh, mask):
 class SB3VecEnv(VecEnv):
     """`env`: a gymnasium `VectorEnv` with NEXT_STEP autoreset and `reset_mask` support."""
 
-    def __init__(self, env: gymnasium.vector.VectorEnv):
+    def __init__(self, env: gymnasium.vector.VectorEnv, bootstrap_truncation: bool = True):
         mode = env.metadata.get("autoreset_mode")
         if mode != AutoresetMode.NEXT_STEP:
             raise ValueError(f"SB3VecEnv needs a vector env with NEXT_STEP autoreset, got {mode!r}")
         self.env = env
+        self.bootstrap_truncation = bootstrap_truncation
         self.render_mode = None
         super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
         self._actions: np.ndarray | None = None
@@ -62,7 +64,9 @@ class SB3VecEnv(VecEnv):
         if done.any():
             for i in np.flatnonzero(done):
                 per_env[i]["terminal_observation"] = _take(obs, i)
-                per_env[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                per_env[i]["TimeLimit.truncated"] = bool(
+                    self.bootstrap_truncation and truncated[i] and not terminated[i]
+                )
             fresh, _ = self.env.reset(options={"reset_mask": done.copy()})
             _put(obs, fresh, done)
         return obs, rewards.astype(np.float32), done, per_env

@@ -1,0 +1,124 @@
+"""An experiment's table: one row per agent run, `reports/experiments/<name>/runs.tsv`, read by the report.
+
+A run folder is any folder under the experiment holding `run.json` ({dataset, reward, variant, seed}),
+the agent stage's `agent/metrics.json` and, once evaluated, the evaluate stage's `eval/metrics.json`;
+`model.zip` beside them is hashed into the row.
+
+    python -m stages.runs reports/experiments/agent_probes     # (re)writes its runs.tsv
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import statistics
+from pathlib import Path
+
+from stages.atomic import atomic_path
+from stages.errors import BadFileError, MissingFileError, run_cli
+
+COLUMNS = (
+    "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
+    "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
+    "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5",
+)  # fmt: skip
+#: The columns a run's identity is made of; the others are its results.
+KEYS = ("dataset", "reward", "variant", "seed")
+
+
+def _read(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise BadFileError(f"{path}: not a readable JSON file ({e})") from None
+
+
+def run_row(folder: Path) -> dict:
+    """One run folder's row (None where its figure does not exist, e.g. before evaluation)."""
+    run = _read(folder / "run.json")
+    missing = [k for k in KEYS if k not in run]
+    if missing:
+        raise BadFileError(f"{folder / 'run.json'}: lacks {missing}")
+    if not (folder / "agent/metrics.json").exists():
+        raise MissingFileError(f"{folder / 'agent/metrics.json'}: no agent metrics in this run folder")
+    agent = _read(folder / "agent/metrics.json")
+    ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
+    model = folder / "model.zip"
+    row = {k: run[k] for k in KEYS}
+    row.update(
+        timesteps=agent["timesteps"],
+        max_checkpoint_best=agent["best"]["max_checkpoint"],
+        max_checkpoint_final=agent["final"]["max_checkpoint"],
+        steps_per_maze_final=agent["final"]["mean_steps_per_maze"],
+        expert_steps_per_maze=agent["expert_steps_per_maze"]["first_mazes"],
+        train_mazes_solved=ev["train"]["deterministic"]["mazes_solved"] if ev else None,
+        heldout_solved=ev["heldout"]["deterministic"]["solved_fraction"] if ev else None,
+        heldout_solved_sampled=ev["heldout"]["sampled"]["solved_fraction"]["mean"] if ev else None,
+        steps_per_second=agent["timing"]["steps_per_second"],
+        train_seconds=agent["timing"]["train_seconds"],
+        model_md5=hashlib.md5(model.read_bytes()).hexdigest() if model.exists() else None,
+        encoder_md5=run.get("encoder_md5"),
+    )
+    return row
+
+
+def collect(experiment: Path) -> list[dict]:
+    """Every run folder's row, in (dataset, reward, variant, seed) order."""
+    rows = [run_row(p.parent) for p in sorted(Path(experiment).rglob("run.json"))]
+    if not rows:
+        raise MissingFileError(f"{experiment}: no run folder (a folder with run.json) under it")
+    return sorted(rows, key=lambda r: tuple(str(r[k]) for k in KEYS))
+
+
+def write_runs(experiment: Path) -> Path:
+    """(Re)write `experiment/runs.tsv`; an empty cell where a figure does not exist."""
+    cell = lambda v: "" if v is None else str(v)  # noqa: E731
+    lines = ["\t".join(COLUMNS)] + ["\t".join(cell(r[c]) for c in COLUMNS) for r in collect(experiment)]
+    path = Path(experiment) / "runs.tsv"
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def read_runs(path: Path) -> list[dict]:
+    """runs.tsv as dicts: numbers as numbers, empty cells as None."""
+    head, *lines = Path(path).read_text().splitlines()
+    cols = head.split("\t")
+    if tuple(cols[: len(KEYS)]) != KEYS:
+        raise BadFileError(f"{path}: a runs table starts with the columns {list(KEYS)}, got {cols[:4]}")
+
+    def cell(v: str):
+        if not v:
+            return None
+        try:
+            return int(v)
+        except ValueError:
+            try:
+                return float(v)
+            except ValueError:
+                return v
+
+    return [{c: cell(v) for c, v in zip(cols, line.split("\t"))} for line in lines]
+
+
+def summarise(rows: list[dict], column: str) -> dict[tuple, tuple[float, float, int]]:
+    """(dataset, reward, variant) → (mean, std, runs) of `column` over its seeds (std 0 for one run)."""
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        if r.get(column) is not None:
+            groups.setdefault((r["dataset"], r["reward"], r["variant"]), []).append(float(r[column]))
+    return {k: (statistics.mean(v), statistics.stdev(v) if len(v) > 1 else 0.0, len(v)) for k, v in groups.items()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("experiment", type=Path, help="a folder of run folders, e.g. reports/experiments/agent_probes")
+    args = parser.parse_args(argv)
+    path = write_runs(args.experiment)
+    print(f"{path}: {len(read_runs(path))} runs")
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,74 @@
+"""An experiment's runs table: rows from real tiny run folders, mean ± std over seeds, bad folders."""
+
+import json
+import shutil
+
+import pytest
+from tiny import write_demos, write_encoder
+
+from stages.agent.train import run_agent
+from stages.errors import BadFileError, MissingFileError
+from stages.evaluate import run_evaluate
+from stages.params import AgentParams, DatasetParams, EvaluateParams, PairsParams, PolicyParams, TaskParams
+from stages.runs import COLUMNS, read_runs, summarise, write_runs
+
+DATASET = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=7)
+AGENT = AgentParams(
+    total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1,
+    policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
+)  # fmt: skip
+TASK = TaskParams(time_limit=20)
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    """Two seeds of a tiny TDC agent, the first evaluated, as run folders of one experiment."""
+    root = tmp_path_factory.mktemp("runs")
+    demos = write_demos(root, "demos", DATASET)
+    encoder = write_encoder(root / "tdc.safetensors", "tdc", 8, 8)
+    exp = root / "exp"
+    for seed in (0, 1):
+        run = exp / "tiny" / "tdc" / f"seed{seed}"
+        params = AGENT.model_copy(update=dict(seed=seed))
+        run_agent("tiny", DATASET, "tdc", 4, TASK, params, demos, encoder, run / "model.zip", run / "agent")
+        (run / "run.json").write_text(json.dumps({"dataset": "tiny", "reward": "tdc", "variant": "default",
+                                                  "seed": seed, "encoder_md5": "e" * 32}))  # fmt: skip
+    first = exp / "tiny/tdc/seed0"
+    evaluation = EvaluateParams(seeds=2, train_mazes=6, heldout_mazes=3, gif_mazes=0)
+    run_evaluate("tiny", DATASET, "tdc", 4, TASK, PairsParams(), evaluation, demos, encoder,
+                 first / "model.zip", root / "rollouts.mcap", first / "eval")  # fmt: skip
+    return exp
+
+
+def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
+    rows = read_runs(write_runs(experiment))
+    assert (experiment / "runs.tsv").read_text().splitlines()[0].split("\t") == list(COLUMNS)
+    assert [(r["dataset"], r["reward"], r["variant"], r["seed"]) for r in rows] == [
+        ("tiny", "tdc", "default", 0), ("tiny", "tdc", "default", 1)
+    ]  # fmt: skip
+    agent = json.loads((experiment / "tiny/tdc/seed0/agent/metrics.json").read_text())
+    ev = json.loads((experiment / "tiny/tdc/seed0/eval/metrics.json").read_text())
+    first, second = rows
+    assert first["timesteps"] == 128 and first["max_checkpoint_best"] == agent["best"]["max_checkpoint"]
+    assert first["heldout_solved"] == ev["heldout"]["deterministic"]["solved_fraction"]
+    assert first["train_mazes_solved"] == ev["train"]["deterministic"]["mazes_solved"]
+    assert len(first["model_md5"]) == 32 and first["encoder_md5"] == "e" * 32
+    assert second["heldout_solved"] is None  # not evaluated: an empty cell, not a zero
+    mean, std, n = summarise(rows, "max_checkpoint_best")[("tiny", "tdc", "default")]
+    values = [r["max_checkpoint_best"] for r in rows]
+    assert n == 2 and mean == pytest.approx(sum(values) / 2)
+    assert std == pytest.approx(abs(values[0] - values[1]) / 2**0.5)
+    assert summarise(rows, "heldout_solved")[("tiny", "tdc", "default")][2] == 1
+
+
+def test_bad_run_folders_name_the_file(experiment, tmp_path):
+    with pytest.raises(MissingFileError, match="no run folder"):
+        write_runs(tmp_path)
+    bad = tmp_path / "exp"
+    shutil.copytree(experiment / "tiny/tdc/seed1", bad / "run")
+    (bad / "run/run.json").write_text(json.dumps({"dataset": "tiny"}))
+    with pytest.raises(BadFileError, match=r"run\.json: lacks \['reward', 'variant', 'seed'\]"):
+        write_runs(bad)
+    (bad / "run/run.json").write_text("{not json")
+    with pytest.raises(BadFileError, match=r"run\.json: not a readable JSON file"):
+        write_runs(bad)
