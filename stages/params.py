@@ -325,9 +325,9 @@ class Params(Section):
         )
 
 
-def _section_at(loc: tuple) -> Any:
-    """The section model at `loc` of params.yaml, or None."""
-    tp: Any = Params
+def _section_at(loc: tuple, root: Any = None) -> Any:
+    """The section model at `loc` below `root` (default: params.yaml's top), or None."""
+    tp: Any = root or Params
     for part in loc:
         if isinstance(tp, type) and issubclass(tp, BaseModel) and part in tp.model_fields:
             tp = tp.model_fields[part].annotation
@@ -338,8 +338,9 @@ def _section_at(loc: tuple) -> Any:
     return tp
 
 
-def _messages(errors: list[dict]) -> list[str]:
-    """pydantic's errors as the project says them: the params key, the value, what is allowed."""
+def _messages(errors: list[dict], root: Any = None, prefix: tuple = ()) -> list[str]:
+    """pydantic's errors as the project says them: the params key, the value, what is allowed (`root`:
+    the section validated, found at key `prefix` of params.yaml)."""
     key = lambda loc: "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc).lstrip(".") or "params"  # noqa: E731
     unknown: dict[tuple, list[str]] = {}
     out = []
@@ -357,7 +358,7 @@ def _messages(errors: list[dict]) -> list[str]:
                 msg += " (YAML reads 1e-6 as text; write 1.0e-6)"
             out.append(f"{key(loc)} = {e['input']!r}: {msg}")
     for loc, keys in unknown.items():
-        allowed = sorted(getattr(_section_at(loc), "model_fields", {}))
+        allowed = sorted(getattr(_section_at(loc[len(prefix) :], root), "model_fields", {}))
         out.insert(0, f"{key(loc)}: unknown key(s) {sorted(keys)}; allowed: {allowed}")
     return out
 
@@ -372,7 +373,7 @@ def build(section: type[Section], raw: Any, where: str = "") -> Any:
     except ValidationError as e:
         # Report keys as params.yaml spells them: the section's own errors, placed at `where`.
         errors = [{**x, "loc": prefix + tuple(x["loc"])} for x in e.errors()]
-        raise ParamsError("; ".join(_messages(errors))) from None
+        raise ParamsError("; ".join(_messages(errors, section, prefix))) from None
 
 
 def parse_params(raw: Any) -> Params:
@@ -384,11 +385,12 @@ def load_params(path: str | Path = "params.yaml") -> Params:
     path = Path(path)
     if not path.exists():
         raise ParamsError(f"{path}: parameters file not found")
-    with path.open() as f:
-        try:
-            raw = yaml.safe_load(f)
-        except yaml.YAMLError as e:
-            raise ParamsError(f"{path}: not valid YAML: {e}") from e
+    try:
+        raw = yaml.safe_load(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ParamsError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+    except yaml.YAMLError as e:
+        raise ParamsError(f"{path}: not valid YAML: {e}") from e
     return parse_params(raw)
 
 

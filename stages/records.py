@@ -289,7 +289,11 @@ def read_mazes(path: Path):
     path = Path(path)
     if not path.exists():
         raise MissingFileError(f"{path}: no mazes file (run the demos stage first)")
-    return _read_parquet(path).to_pandas()
+    table = _read_parquet(path)
+    missing = [c.name for c in MAZE_COLUMNS if c.name not in table.column_names]
+    if missing:
+        raise BadFileError(f"{path}: not a mazes file; it lacks the columns {missing}")
+    return table.to_pandas()
 
 
 # ---------------------------------------------------------------- pairs
@@ -355,8 +359,12 @@ def write_split(directory: Path, split: PairSplit, shard_rows: int) -> None:
         pq.write_table(table, directory / f"part-{part:04d}.parquet", **PARQUET_OPTS)
 
 
-def read_pairs(split_dir: str | Path, num_frames: int | None = None) -> PairSplit:
-    """All shards of one split, in order. With `num_frames`, check every index exists."""
+def read_pairs(
+    split_dir: str | Path, num_frames: int | None = None, buckets: list[tuple[int, int]] | None = None
+) -> PairSplit:
+    """All shards of one split, in order, each checked: `dt` = b − a and `same_maze` = (maze_a = maze_b);
+    with `num_frames`, every index exists; with `buckets` (inclusive (lo, hi) each, `pairs.bucket_ranges`),
+    every `bucket` is the one its `dt` falls in."""
     split_dir = Path(split_dir)
     shards = sorted(split_dir.glob("part-*.parquet"))
     if not shards:
@@ -371,9 +379,28 @@ def read_pairs(split_dir: str | Path, num_frames: int | None = None) -> PairSpli
             top = max(pa.compute.max(table["a"]).as_py(), pa.compute.max(table["b"]).as_py())
             if top >= num_frames or pa.compute.min(table["a"]).as_py() < 0:
                 raise BadFileError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
+        _check_labels(shard, {c: table[c].to_numpy() for c in ("a", "b", "dt", "bucket", "same_maze", "maze_a",
+                                                                "maze_b")}, buckets)  # fmt: skip
         tables.append(table)
     table = pa.concat_tables(tables)
     return PairSplit(**{c: table[c].to_numpy() for c in expected})
+
+
+def _check_labels(shard: Path, p: dict[str, np.ndarray], buckets: list[tuple[int, int]] | None) -> None:
+    """A shard's labels agree with its frame indices (and the buckets): a wrong one names its first row."""
+
+    def fail(wrong: np.ndarray, what: str):
+        if wrong.any():
+            i = int(np.flatnonzero(wrong)[0])
+            row = {k: p[k][i].item() for k in ("a", "b", "dt", "bucket")}
+            raise BadFileError(f"{shard}: {wrong.sum()} pairs whose {what}, e.g. row {i} {row}")
+
+    fail(p["dt"] != p["b"] - p["a"], "dt is not b - a")
+    fail(p["same_maze"] != (p["maze_a"] == p["maze_b"]), "same_maze disagrees with maze_a and maze_b")
+    if buckets is not None:
+        fail((p["bucket"] < 0) | (p["bucket"] >= len(buckets)), f"bucket is not one of the {len(buckets)} buckets")
+        lo, hi = np.array(buckets).T
+        fail((p["dt"] < lo[p["bucket"]]) | (p["dt"] > hi[p["bucket"]]), "dt is outside its bucket (pairs.buckets)")
 
 
 # ---------------------------------------------------------------- MCAP
@@ -449,15 +476,22 @@ def write_mcap(
 
 def iter_mcap_frames(path: Path, recording: Recording = DEMO) -> Iterator[dict]:
     """The frame messages of an MCAP video, decoded (obs as uint8[W, W, 3]), every column kept."""
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
+    if not Path(path).exists():
+        raise MissingFileError(f"{path}: no MCAP file")
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=[recording.frame_topic]):
-            w = int(channel.metadata["grid_size"])
-            rec = json.loads(message.data)
-            rec["obs"] = np.frombuffer(base64.b64decode(rec["obs"]), np.uint8).reshape(w, w, 3)
-            rec["log_time"] = message.log_time
-            yield rec
+        try:
+            for _, channel, message in make_reader(f).iter_messages(topics=[recording.frame_topic]):
+                w = int(channel.metadata["grid_size"])
+                rec = json.loads(message.data)
+                rec["obs"] = np.frombuffer(base64.b64decode(rec["obs"]), np.uint8).reshape(w, w, 3)
+                rec["log_time"] = message.log_time
+                yield rec
+        except (McapError, KeyError, ValueError, EOFError) as e:
+            what = f"{type(e).__name__}: {e}"
+            raise BadFileError(f"{path}: not a readable {recording.frame_topic} MCAP video ({what})") from None
 
 
 def read_mcap_frames(path: Path, recording: Recording = DEMO) -> Frames:

@@ -21,6 +21,7 @@ from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
+from stages.runs import read_runs, read_tsv, summarise
 
 REWARDS = {"sparse": ("RL (sparse)", GREEN), "vae": ("VAE", ORANGE), "tdc": ("TDC (ours)", BLUE)}
 #: Where committed copies of experiment results live; each run folder as reports/agents/<ds>/<reward>.
@@ -36,16 +37,6 @@ PAPER_BUDGET_RUNS = {
 
 def load(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
-
-
-def read_tsv(path: Path) -> list[dict] | None:
-    """A curves TSV as rows of floats (None for empty cells), or None if the file is missing."""
-    if not path.exists():
-        return None
-    head, *lines = path.read_text().splitlines()
-    cols = head.split("\t")
-    cell = lambda v: None if not v else int(v) if v.lstrip("-").isdigit() else float(v)  # noqa: E731
-    return [{c: cell(v) for c, v in zip(cols, line.split("\t"))} for line in lines]
 
 
 def fmt(v, pct: bool = False, digits: int = 3) -> str:
@@ -325,8 +316,6 @@ def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
 
 def experiment_tables(root: Path) -> str:
     """Every committed experiment's runs.tsv (stages/runs.py) as mean ± std over its seeds."""
-    from stages.runs import read_runs, summarise
-
     parts = []
     for path in sorted((root / EXPERIMENTS).glob("*/runs.tsv")):
         rows = read_runs(path)

@@ -4,7 +4,7 @@ A run folder is any folder under the experiment holding `run.json` ({dataset, re
 the agent stage's `agent/metrics.json` and, once evaluated, the evaluate stage's `eval/metrics.json`;
 `model.zip` beside them is hashed into the row.
 
-    python -m stages.runs reports/experiments/agent_probes     # (re)writes its runs.tsv
+    python -m stages.runs reports/experiments/agent_probes     # (re)writes its runs.tsv and comparison PNGs
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pathlib import Path
 
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
+from stages.plots import Series, line_panels
 
 COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
@@ -24,6 +25,29 @@ COLUMNS = (
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
+
+
+def _cell(value: str, column: str):
+    """A TSV cell: None if empty, text in the name and hash columns, else a number (text if not one)."""
+    if not value:
+        return None
+    if column in KEYS[:3] or column.endswith("_md5"):
+        return value
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
+def read_tsv(path: Path) -> list[dict] | None:
+    """A TSV (curves, runs) as dicts, numbers as numbers and None for empty cells; None if the file is missing."""
+    if not Path(path).exists():
+        return None
+    head, *lines = Path(path).read_text().splitlines()
+    cols = head.split("\t")
+    return [{c: _cell(v, c) for c, v in zip(cols, line.split("\t"))} for line in lines]
 
 
 def _read(path: Path) -> dict:
@@ -81,24 +105,14 @@ def write_runs(experiment: Path) -> Path:
 
 
 def read_runs(path: Path) -> list[dict]:
-    """runs.tsv as dicts: numbers as numbers, empty cells as None."""
-    head, *lines = Path(path).read_text().splitlines()
-    cols = head.split("\t")
-    if tuple(cols[: len(KEYS)]) != KEYS:
-        raise BadFileError(f"{path}: a runs table starts with the columns {list(KEYS)}, got {cols[:4]}")
-
-    def cell(v: str):
-        if not v:
-            return None
-        try:
-            return int(v)
-        except ValueError:
-            try:
-                return float(v)
-            except ValueError:
-                return v
-
-    return [{c: cell(v) for c, v in zip(cols, line.split("\t"))} for line in lines]
+    """runs.tsv as dicts (`read_tsv`), checked to be a runs table."""
+    rows = read_tsv(path)
+    if rows is None:
+        raise MissingFileError(f"{path}: no runs table")
+    head = Path(path).read_text().split("\n", 1)[0].split("\t")
+    if tuple(head[: len(KEYS)]) != KEYS:
+        raise BadFileError(f"{path}: a runs table starts with the columns {list(KEYS)}, got {head[:4]}")
+    return rows
 
 
 def summarise(rows: list[dict], column: str) -> dict[tuple, tuple[float, float, int]]:
@@ -110,6 +124,47 @@ def summarise(rows: list[dict], column: str) -> dict[tuple, tuple[float, float, 
     return {k: (statistics.mean(v), statistics.stdev(v) if len(v) > 1 else 0.0, len(v)) for k, v in groups.items()}
 
 
+#: Line colours of the comparison figure, one per run (cycled).
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127))  # fmt: skip
+
+
+def wall_seconds(curves: list[dict]) -> list[float]:
+    """Training seconds at each curve row, summed from each rollout's steps and its steps per second."""
+    out, t, steps = [], 0.0, 0
+    for r in curves:
+        t += (r["timesteps"] - steps) / max(float(r["steps_per_second"] or 1e-9), 1e-9)
+        steps = r["timesteps"]
+        out.append(t)
+    return out
+
+
+def comparison_png(experiment: Path, path: Path) -> None:
+    """Every run's max checkpoint and mazes solved against timesteps, and its max checkpoint against training
+    seconds (what a run learns per second of this machine), one line per run."""
+    runs = []
+    for i, p in enumerate(sorted(Path(experiment).rglob("run.json"))):
+        run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
+        label = f"{run['dataset']} {run['reward']} {run['variant']} seed {run['seed']}"
+        runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves)))
+
+    def lines(column, by_time=False):
+        return [
+            Series(
+                [(t if by_time else r["timesteps"], r[column]) for r, t in zip(c, ts) if r[column] is not None],
+                color,
+                label=label,
+            )  # fmt: skip
+            for label, color, c, ts in runs
+        ]
+
+    line_panels(path, f"{Path(experiment).name}: runs side by side",
+                [("max checkpoint crossed", lines("max_checkpoint")), ("mazes solved per episode",
+                 lines("mazes_solved"))], "timesteps")  # fmt: skip
+    line_panels(path.with_name(path.stem + "_seconds.png"), f"{Path(experiment).name}: per second of training",
+                [("max checkpoint crossed", lines("max_checkpoint", by_time=True))], "training seconds")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> None:
     import argparse
 
@@ -117,7 +172,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("experiment", type=Path, help="a folder of run folders, e.g. reports/experiments/agent_probes")
     args = parser.parse_args(argv)
     path = write_runs(args.experiment)
-    print(f"{path}: {len(read_runs(path))} runs")
+    comparison_png(args.experiment, args.experiment / "comparison.png")
+    print(f"{path}: {len(read_runs(path))} runs; {args.experiment / 'comparison.png'} draws them")
 
 
 if __name__ == "__main__":

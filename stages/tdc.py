@@ -141,7 +141,8 @@ def run_tdc(
 ) -> dict:
     """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
     out_path, report_dir = Path(out_path), Path(report_dir)
-    data = load_encoder_data(frames_path, pairs_dir, dataset.grid_size).limit_val(params.val_size)
+    ranges = [(b[0], b[-1]) for b in buckets]  # as pairs.bucket_ranges
+    data = load_encoder_data(frames_path, pairs_dir, dataset.grid_size, ranges).limit_val(params.val_size)
     labels = ["-".join(map(str, b)) for b in buckets]
     top = max(int(p.bucket.max()) for p in data.pairs.values())
     if top >= len(buckets):

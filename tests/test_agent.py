@@ -7,7 +7,6 @@ import zipfile
 import numpy as np
 import pytest
 import torch
-from stable_baselines3 import PPO
 from tiny import write_encoder
 
 from stages.agent.model_file import load_model

@@ -48,8 +48,11 @@ class EncoderData:
         return h.hexdigest()
 
 
-def load_encoder_data(frames_path: str | Path, pairs_dir: str | Path, grid_size: int) -> EncoderData:
-    """Read the video and its pair splits; errors name the file that is wrong."""
+def load_encoder_data(
+    frames_path: str | Path, pairs_dir: str | Path, grid_size: int, buckets: list[tuple[int, int]] | None = None
+) -> EncoderData:
+    """Read the video and its pair splits (labels checked against `buckets` where given); errors name the
+    file that is wrong."""
     frames_path, pairs_dir = Path(frames_path), Path(pairs_dir)
     frames = read_frames(frames_path)
     if frames.grid_size != grid_size:
@@ -60,7 +63,7 @@ def load_encoder_data(frames_path: str | Path, pairs_dir: str | Path, grid_size:
         raise BadFileError(f"{frames_path}: frame `index` is not 0..F-1 in order; pair indices could not address it")
     pairs = {}
     for s in SPLITS:
-        split = read_pairs(pairs_dir / s, num_frames=len(frames))
+        split = read_pairs(pairs_dir / s, num_frames=len(frames), buckets=buckets)
         if len(split) == 0:
             raise BadFileError(f"{pairs_dir / s}: the split holds no pairs")
         pairs[s] = split
