@@ -1,5 +1,7 @@
 # The pipeline. One stage = one module under stages/ = one entry here.
 # `dvc repro` runs what is out of date; `dvc metrics show` reads reports/.
+# Every output persists: DVC does not delete it before the stage runs, so a stage that stops on a bad
+# param or file keeps its last results (the stages replace their files atomically when they succeed).
 stages:
   demos:
     foreach: ${datasets}
@@ -16,9 +18,11 @@ stages:
         - datasets.${key}
         - demos
       outs:
-        - data/demos/${key}
+        - data/demos/${key}:
+            persist: true
         - reports/demos/${key}.json:
             cache: false
+            persist: true
 
   pairs:
     foreach: ${datasets}
@@ -34,9 +38,11 @@ stages:
         - datasets.${key}
         - pairs
       outs:
-        - data/pairs/${key}
+        - data/pairs/${key}:
+            persist: true
         - reports/pairs/${key}.json:
             cache: false
+            persist: true
 
   tdc:
     foreach: ${datasets}
@@ -64,9 +70,11 @@ stages:
         - tdc
         - tdc_by_dataset.${key}
       outs:
-        - data/encoders/${key}/tdc.safetensors
+        - data/encoders/${key}/tdc.safetensors:
+            persist: true
         - reports/encoders/${key}/tdc:
             cache: false
+            persist: true
 
   vae:
     foreach: ${datasets}
@@ -90,9 +98,11 @@ stages:
         - datasets.${key}
         - vae
       outs:
-        - data/encoders/${key}/vae.safetensors
+        - data/encoders/${key}/vae.safetensors:
+            persist: true
         - reports/encoders/${key}/vae:
             cache: false
+            persist: true
 
   analysis:
     foreach: ${datasets}
@@ -117,6 +127,7 @@ stages:
       outs:
         - reports/analysis/${key}:
             cache: false
+            persist: true
 
   agent:
     # An embedding reward's run depends on its own encoder only: retraining the TDC reruns the
@@ -127,6 +138,7 @@ stages:
     cmd: python -m stages.agent ${item.dataset} ${item.reward}
     deps:
       - stages/agent/train.py
+      - stages/agent/model_file.py
       - stages/agent/policy.py
       - stages/agent/vec_env.py
       - stages/paper.py
@@ -146,9 +158,11 @@ stages:
       - task
       - agent
     outs:
-      - data/agents/${item.dataset}/${item.reward}/model.zip
+      - data/agents/${item.dataset}/${item.reward}/model.zip:
+          persist: true
       - reports/agents/${item.dataset}/${item.reward}:
           cache: false
+          persist: true
 
   agent_sparse:
     # The pure-RL baseline: the same stage, paid at maze goals only, so no encoder is a dep.
@@ -157,6 +171,7 @@ stages:
       cmd: python -m stages.agent ${item} sparse
       deps:
         - stages/agent/train.py
+        - stages/agent/model_file.py
         - stages/agent/policy.py
         - stages/agent/vec_env.py
         - stages/paper.py
@@ -175,9 +190,11 @@ stages:
         - task
         - agent
       outs:
-        - data/agents/${item}/sparse/model.zip
+        - data/agents/${item}/sparse/model.zip:
+            persist: true
         - reports/agents/${item}/sparse:
             cache: false
+            persist: true
 
   evaluate:
     # Like the agent stages: an embedding agent's rollouts depend on its own encoder only.
@@ -188,6 +205,7 @@ stages:
     deps:
       - stages/evaluate.py
       - stages/paper.py
+      - stages/agent/model_file.py
       - stages/agent/policy.py
       - stages/task
       - stages/world
@@ -206,9 +224,11 @@ stages:
       - pairs.fractions
       - evaluate
     outs:
-      - data/eval/${item.dataset}/${item.reward}/rollouts.mcap
+      - data/eval/${item.dataset}/${item.reward}/rollouts.mcap:
+          persist: true
       - reports/eval/${item.dataset}/${item.reward}:
           cache: false
+          persist: true
 
   evaluate_sparse:
     foreach: ${agent.datasets}
@@ -217,6 +237,7 @@ stages:
       deps:
         - stages/evaluate.py
         - stages/paper.py
+        - stages/agent/model_file.py
         - stages/agent/policy.py
         - stages/task
         - stages/world
@@ -234,14 +255,17 @@ stages:
         - pairs.fractions
         - evaluate
       outs:
-        - data/eval/${item}/sparse/rollouts.mcap
+        - data/eval/${item}/sparse/rollouts.mcap:
+            persist: true
         - reports/eval/${item}/sparse:
             cache: false
+            persist: true
 
   report:
     cmd: python -m stages.report
     deps:
       - stages/report.py
+      - stages/runs.py
       - stages/paper.py
       - stages/plots.py
       - reports/encoders
@@ -259,8 +283,10 @@ stages:
     outs:
       - reports/report.md:
           cache: false
+          persist: true
       - reports/report:
           cache: false
+          persist: true
     metrics:
       - reports/summary.json:
           cache: false

@@ -40,11 +40,15 @@ def tiny_params() -> dict:
     return params
 
 
-def sh(repo: Path, *args: str) -> str:
+def run(repo: Path, *args: str) -> subprocess.CompletedProcess:
     who = {f"GIT_{role}_{k}": v for role in ("AUTHOR", "COMMITTER") for k, v in (("NAME", "t"), ("EMAIL", "t@t"))}
     env = {**os.environ, **who, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
            "NUMBA_CACHE_DIR": str(repo.parent / "numba"), "DVC_NO_ANALYTICS": "1"}  # fmt: skip
-    done = subprocess.run(args, cwd=repo, env=env, capture_output=True, text=True)
+    return subprocess.run(args, cwd=repo, env=env, capture_output=True, text=True)
+
+
+def sh(repo: Path, *args: str) -> str:
+    done = run(repo, *args)
     if done.returncode:
         pytest.fail(f"{' '.join(args)} failed ({done.returncode}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
     return done.stdout + done.stderr
@@ -79,6 +83,17 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
     assert ran(sh(repo, "dvc", "repro")) == []  # nothing changed, nothing runs
     sh(repo, "git", "add", "-A")
     sh(repo, "git", "commit", "-qm", "tiny results")
+
+    # A stage that stops on a bad param keeps its last outputs (they persist), cached and uncached alike.
+    outputs = [repo / "data/agents/maze8_10k/sparse/model.zip", repo / "reports/agents/maze8_10k/sparse/metrics.json"]
+    before = [p.read_bytes() for p in outputs]
+    good = (repo / "params.yaml").read_text()
+    (repo / "params.yaml").write_text(good.replace("checkpoint_every: 4", "checkpoint_every: 0", 1))
+    failed = run(repo, "dvc", "repro", "agent_sparse@maze8_10k")
+    assert failed.returncode and "checkpoint_every = 0" in failed.stdout + failed.stderr
+    assert [p.read_bytes() for p in outputs] == before
+    (repo / "params.yaml").write_text(good)
+    assert ran(sh(repo, "dvc", "repro")) == []
 
     exp = ran(sh(repo, "dvc", "exp", "run", "-S", "checkpoint_every=8"))
     assert {s.split("@")[0] for s in exp} == {"agent", "agent_sparse", "evaluate", "evaluate_sparse", "report"}
