@@ -1,4 +1,5 @@
-"""Atomic outputs: write to a temporary name beside the target, then rename.
+"""Atomic outputs: write to a temporary name beside the target, then rename; and a lock file that
+keeps two processes from writing the same outputs.
 
 An interrupted stage leaves no partial file where DVC expects an output.
 """
@@ -12,6 +13,8 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+from stages.errors import BusyError
 
 
 def _umask() -> int:
@@ -60,3 +63,39 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
 def write_json(path: str | Path, obj) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+@contextmanager
+def pid_lock(path: str | Path) -> Iterator[None]:
+    """Hold lock file `path` (this process's PID in it) while the block runs. BusyError if a live process
+    holds it; a stale one (its process gone, e.g. killed) is taken over."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            break
+        except FileExistsError:
+            try:
+                pid = int(path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid != os.getpid() and _alive(pid):
+                raise BusyError(f"{path}: process {pid} is writing these outputs; stop it or wait for it") from None
+            path.unlink(missing_ok=True)  # stale: its process is gone
+    with os.fdopen(fd, "w") as f:
+        f.write(str(os.getpid()))
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)

@@ -19,6 +19,10 @@ class BadFileError(InputError, ValueError):
     """An input file is there but is not what the stage reads (truncated, other columns, other grid)."""
 
 
+class BusyError(InputError):
+    """Another live process is writing the same outputs (it holds their lock file)."""
+
+
 def run_cli(main: Callable[[], object]) -> None:
     """Run a stage's `main`; an InputError becomes one line on stderr and exit status 1."""
     try:

@@ -336,3 +336,38 @@ def test_a_missing_or_wrong_encoder_fails_before_any_training(world, tmp_path):
     with pytest.raises(ParamsError, match=r"reward = 'rl': must be one of"):
         run("rl", None)
     assert not out.exists()
+
+
+def test_a_broken_resume_file_is_discarded_and_the_run_starts_afresh(world, tmp_path, monkeypatch, capsys):
+    interrupt_at_third_rollout(monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        train(world, tmp_path / "a", "tdc")
+    monkeypatch.undo()
+    resume = tmp_path / "a/tdc/.resume.zip"
+    resume.write_bytes(resume.read_bytes()[:100])  # truncated
+    train(world, tmp_path / "a", "tdc")
+    assert "discarding the broken resume files .resume.zip, .resume.json" in capsys.readouterr().out
+    train(world, tmp_path / "b", "tdc")
+    assert curves(tmp_path / "a/tdc") == curves(tmp_path / "b/tdc")  # the same as a run from scratch
+    assert not resume.exists()
+
+
+def test_a_run_refuses_while_another_live_process_writes_its_outputs(world, tmp_path):
+    import subprocess
+    import sys
+
+    from stages.errors import BusyError
+
+    lock = tmp_path / "tdc/.agent.lock"
+    lock.parent.mkdir(parents=True)
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        lock.write_text(str(other.pid))
+        with pytest.raises(BusyError, match=rf"\.agent\.lock: process {other.pid} is writing these outputs"):
+            train(world, tmp_path, "tdc")
+        assert not (tmp_path / "tdc/model.zip").exists()
+    finally:
+        other.kill()
+        other.wait()
+    train(world, tmp_path, "tdc")  # its process gone, the lock is stale: taken over, and released after
+    assert (tmp_path / "tdc/model.zip").exists() and not lock.exists()

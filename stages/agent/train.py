@@ -38,9 +38,10 @@ from tqdm import tqdm
 from stages import paper
 from stages.agent.model_file import load_model, policy_kwargs, run_record, save_model, schedules
 from stages.agent.vec_env import SB3VecEnv
-from stages.atomic import atomic_path, write_json
+from stages.atomic import atomic_path, pid_lock, write_json
 from stages.encoders.data import fingerprint
 from stages.encoders.train import cpu_has_bf16, resolve_device
+from stages.errors import InputError
 from stages.params import AgentParams, DatasetParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.plots import Series, line_panels
@@ -239,76 +240,87 @@ def run_agent(
     """Train one agent; returns the metrics written to `report_dir/metrics.json`."""
     t0 = time.perf_counter()
     model_path, report_dir = Path(model_path), Path(report_dir)
-    threads = update_threads(params)
-    torch.set_num_threads(threads)  # the checkpoints' embedding too
-    env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation)
-    mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
-    # What a resume file must match to be resumed from: every input that changes the run.
-    key = fingerprint(
-        {
-            "dataset": dataset.model_dump(), "reward": reward, "checkpoint_every": checkpoint_every,
-            "task": task.model_dump(), "agent": params.model_dump(exclude={"datasets", "save_every"}),
-            "encoder": _file_digest(encoder_path if reward != "sparse" else None),
-            "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
+    # One process at a time writes a run's resume files and model (a dvc process killed leaves its stage running).
+    with pid_lock(model_path.with_name(".agent.lock")):
+        threads = update_threads(params)
+        torch.set_num_threads(threads)  # the checkpoints' embedding too
+        env = make_env(
+            dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation
+        )
+        mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
+        # What a resume file must match to be resumed from: every input that changes the run.
+        key = fingerprint(
+            {
+                "dataset": dataset.model_dump(), "reward": reward, "checkpoint_every": checkpoint_every,
+                "task": task.model_dump(), "agent": params.model_dump(exclude={"datasets", "save_every"}),
+                "encoder": _file_digest(encoder_path if reward != "sparse" else None),
+                "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
+            }
+        )  # fmt: skip
+        resume_zip, resume_json = model_path.with_name(".resume.zip"), model_path.with_name(".resume.json")
+        rows: list[dict] = []
+        spent = {"rollout_seconds": 0.0, "update_seconds": 0.0, "train_seconds": 0.0}
+        model = None
+        if resume_zip.exists() and resume_json.exists():
+            try:
+                state = json.loads(resume_json.read_text())
+                if state.get("fingerprint") == key:
+                    model = load_model(resume_zip, env=env, device=params.device)
+                    rows, spent = state["rows"], state["spent"]
+                    if progress:
+                        print(f"resuming from {resume_zip} at {model.num_timesteps:,} steps")
+            except (InputError, ValueError, KeyError, AttributeError) as e:  # broken: start afresh, as the encoders do
+                said = " ".join(str(e).split())
+                print(f"discarding the broken resume files {resume_zip.name}, {resume_json.name}: {said}")
+                model, rows = None, []
+                resume_zip.unlink()
+                resume_json.unlink()
+        if model is None:
+            model = make_ppo(env, params)
+        goal = env.observation_space.spaces.get("goal")
+        bf16 = model.policy.features_extractor.dtype == torch.bfloat16
+        model.maze_run = run_record(
+            dataset_name, dataset.grid_size, reward, checkpoint_every, params, bf16, goal and goal.shape[0]
+        )
+        setup_seconds = time.perf_counter() - t0
+
+        t_train = time.perf_counter()
+
+        def save_resume():
+            elapsed = {
+                "rollout_seconds": spent["rollout_seconds"] + log.rollout_seconds,
+                "update_seconds": spent["update_seconds"] + log.update_seconds,
+                "train_seconds": spent["train_seconds"] + time.perf_counter() - t_train,
+            }
+            save_model(model, resume_zip)
+            write_json(resume_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
+
+        log = TrainingLog(rows, params.total_timesteps, params.save_every, save_resume, progress, threads)
+        remaining = params.total_timesteps - model.num_timesteps
+        if remaining > 0:
+            model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
+        train_seconds = spent["train_seconds"] + time.perf_counter() - t_train
+        rollout_seconds = spent["rollout_seconds"] + log.rollout_seconds
+        update_seconds = spent["update_seconds"] + log.update_seconds
+
+        save_model(model, model_path)
+        report_dir.mkdir(parents=True, exist_ok=True)
+        write_curves(report_dir / "curves.tsv", rows)
+        title = f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}"
+        curves_png(report_dir / "curves.png", rows, title)
+        metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
+        metrics["timing"] = {
+            "train_seconds": round(train_seconds, 1),
+            "setup_seconds": round(setup_seconds, 1),
+            "rollout_seconds": round(rollout_seconds, 3),
+            "update_seconds": round(update_seconds, 3),
+            "steps_per_second": round(model.num_timesteps / max(train_seconds, 1e-9), 1),
+            "update_threads": threads,
         }
-    )  # fmt: skip
-    resume_zip, resume_json = model_path.with_name(".resume.zip"), model_path.with_name(".resume.json")
-    rows: list[dict] = []
-    spent = {"rollout_seconds": 0.0, "update_seconds": 0.0, "train_seconds": 0.0}
-    model = None
-    if resume_zip.exists() and resume_json.exists():
-        state = json.loads(resume_json.read_text())
-        if state.get("fingerprint") == key:
-            model = load_model(resume_zip, env=env, device=params.device)
-            rows, spent = state["rows"], state["spent"]
-            if progress:
-                print(f"resuming from {resume_zip} at {model.num_timesteps:,} steps")
-    if model is None:
-        model = make_ppo(env, params)
-    goal = env.observation_space.spaces.get("goal")
-    bf16 = model.policy.features_extractor.dtype == torch.bfloat16
-    model.maze_run = run_record(
-        dataset_name, dataset.grid_size, reward, checkpoint_every, params, bf16, goal and goal.shape[0]
-    )
-    setup_seconds = time.perf_counter() - t0
-
-    t_train = time.perf_counter()
-
-    def save_resume():
-        elapsed = {
-            "rollout_seconds": spent["rollout_seconds"] + log.rollout_seconds,
-            "update_seconds": spent["update_seconds"] + log.update_seconds,
-            "train_seconds": spent["train_seconds"] + time.perf_counter() - t_train,
-        }
-        save_model(model, resume_zip)
-        write_json(resume_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
-
-    log = TrainingLog(rows, params.total_timesteps, params.save_every, save_resume, progress, threads)
-    remaining = params.total_timesteps - model.num_timesteps
-    if remaining > 0:
-        model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
-    train_seconds = spent["train_seconds"] + time.perf_counter() - t_train
-    rollout_seconds = spent["rollout_seconds"] + log.rollout_seconds
-    update_seconds = spent["update_seconds"] + log.update_seconds
-
-    save_model(model, model_path)
-    report_dir.mkdir(parents=True, exist_ok=True)
-    write_curves(report_dir / "curves.tsv", rows)
-    title = f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}"
-    curves_png(report_dir / "curves.png", rows, title)
-    metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
-    metrics["timing"] = {
-        "train_seconds": round(train_seconds, 1),
-        "setup_seconds": round(setup_seconds, 1),
-        "rollout_seconds": round(rollout_seconds, 3),
-        "update_seconds": round(update_seconds, 3),
-        "steps_per_second": round(model.num_timesteps / max(train_seconds, 1e-9), 1),
-        "update_threads": threads,
-    }
-    write_json(report_dir / "metrics.json", metrics)
-    resume_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
-    resume_json.unlink(missing_ok=True)
-    return metrics
+        write_json(report_dir / "metrics.json", metrics)
+        resume_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
+        resume_json.unlink(missing_ok=True)
+        return metrics
 
 
 def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetParams, reward: str, every: int):
