@@ -48,7 +48,7 @@ def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
     m = train(world, tmp_path, reward)
     out = tmp_path / reward
     assert (out / "model.zip").stat().st_size > 0
-    assert not (out / ".resume.zip").exists() and not (out / ".resume.json").exists()
+    assert not (out / ".resume").exists() and not (out / ".agent.lock").exists()
     assert {p.name for p in (out / "rep").iterdir()} == {"metrics.json", "curves.tsv", "curves.png"}
     lines = (out / "rep/curves.tsv").read_text().splitlines()
     assert lines[0].split("\t")[0] == "timesteps" and len(lines) == 1 + 256 // 64
@@ -257,21 +257,24 @@ def curves(out, timing=False):
     return rows if timing else [r[:-1] for r in rows]
 
 
-def test_an_interrupted_run_resumes_its_timesteps_and_curves(world, tmp_path, monkeypatch):
+def test_an_interrupted_run_resumes_to_the_uninterrupted_runs_model(world, tmp_path, monkeypatch):
     interrupt_at_third_rollout(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
-        train(world, tmp_path, "tdc")
-    out = tmp_path / "tdc"
-    assert (out / ".resume.zip").exists() and not (out / "model.zip").exists()
-    saved = json.loads((out / ".resume.json").read_text())["rows"]
+        train(world, tmp_path / "a", "tdc")
+    out = tmp_path / "a/tdc"
+    assert (out / ".resume/model.zip").exists() and not (out / "model.zip").exists()
+    saved = json.loads((out / ".resume/state.json").read_text())["rows"]
     monkeypatch.undo()
-    m = train(world, tmp_path, "tdc")
+    m = train(world, tmp_path / "a", "tdc")
     assert m["timesteps"] == 256
     rows = curves(out, timing=True)[1:]
-    assert [int(r[0]) for r in rows] == [64, 128, 192, 256]  # two rollouts from the checkpoint, two resumed
-    # The first two rows are the checkpoint's, timing included (a fresh start would time them anew).
+    assert [int(r[0]) for r in rows] == [64, 128, 192, 256]  # two rollouts from the resume folder, two resumed
+    # The first two rows are the resume folder's, timing included (a fresh start would time them anew).
     assert [float(r[-1]) for r in rows[:2]] == [r["steps_per_second"] for r in saved]
-    assert not (out / ".resume.zip").exists()
+    assert not (out / ".resume").exists()
+    train(world, tmp_path / "b", "tdc")  # uninterrupted
+    assert curves(out) == curves(tmp_path / "b/tdc")
+    assert (out / "model.zip").read_bytes() == (tmp_path / "b/tdc/model.zip").read_bytes()
 
 
 def test_a_checkpoint_of_other_params_is_not_resumed(world, tmp_path, monkeypatch):
@@ -343,10 +346,10 @@ def test_a_broken_resume_file_is_discarded_and_the_run_starts_afresh(world, tmp_
     with pytest.raises(KeyboardInterrupt):
         train(world, tmp_path / "a", "tdc")
     monkeypatch.undo()
-    resume = tmp_path / "a/tdc/.resume.zip"
-    resume.write_bytes(resume.read_bytes()[:100])  # truncated
+    resume = tmp_path / "a/tdc/.resume"
+    (resume / "model.zip").write_bytes((resume / "model.zip").read_bytes()[:100])  # truncated
     train(world, tmp_path / "a", "tdc")
-    assert "discarding the broken resume files .resume.zip, .resume.json" in capsys.readouterr().out
+    assert "discarding the broken resume folder" in capsys.readouterr().out
     train(world, tmp_path / "b", "tdc")
     assert curves(tmp_path / "a/tdc") == curves(tmp_path / "b/tdc")  # the same as a run from scratch
     assert not resume.exists()
@@ -371,3 +374,46 @@ def test_a_run_refuses_while_another_live_process_writes_its_outputs(world, tmp_
         other.wait()
     train(world, tmp_path, "tdc")  # its process gone, the lock is stale: taken over, and released after
     assert (tmp_path / "tdc/model.zip").exists() and not lock.exists()
+
+
+KILLED_RUN = """
+import json, sys
+from pathlib import Path
+from stages.agent.train import run_agent
+from stages.params import AgentParams, DatasetParams, TaskParams
+a = json.loads(sys.argv[1])
+run_agent("tiny8", DatasetParams(**a["ds"]), "tdc", 4, TaskParams(**a["task"]), AgentParams(**a["agent"]),
+          Path(a["demos"]), Path(a["encoder"]), Path(a["out"]) / "model.zip", Path(a["out"]) / "rep")
+"""
+
+
+def test_a_run_killed_by_sigkill_resumes_to_the_same_model_bytes(world, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    ds, demos, encoders = world[8]
+    params = TINY.model_copy(update=dict(total_timesteps=64 * 40))
+    out = tmp_path / "killed" / "tdc"
+    args = dict(ds=ds.model_dump(), task=TASK.model_dump(), agent=params.model_dump(), demos=str(demos),
+                encoder=str(encoders["tdc"]), out=str(out))  # fmt: skip
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    child = subprocess.Popen([sys.executable, "-c", KILLED_RUN, json.dumps(args)], cwd=root, env=env)
+    deadline = time.monotonic() + 120
+    while not (out / ".resume/state.json").exists() and child.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert not (out / "model.zip").exists(), "the run ended before it could be killed"
+    assert (out / ".agent.lock").exists()  # left by the killed process: stale
+    saved = json.loads((out / ".resume/state.json").read_text())["rows"]
+    train(world, tmp_path / "killed", "tdc", params=params)  # resumes from the resume folder
+    timing = [float(r[-1]) for r in curves(out, timing=True)[1 : len(saved) + 1]]
+    assert saved and timing == [r["steps_per_second"] for r in saved]  # those rows came from the folder
+    train(world, tmp_path / "whole", "tdc", params=params)
+    assert (out / "model.zip").read_bytes() == (tmp_path / "whole/tdc/model.zip").read_bytes()
+    assert curves(out) == curves(tmp_path / "whole/tdc")

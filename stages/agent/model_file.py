@@ -97,10 +97,11 @@ def rebuilt_objects(run: dict) -> dict:
 
 
 def save_model(model: PPO, path: Path) -> None:
-    """model.zip, atomically, the same bytes for the same model in any process: without the wall-clock
-    start time SB3 would store (`exclude`), then `reproducible_zip`."""
+    """model.zip, atomically, the same bytes for the same model in any process, resumed or not: without the
+    wall-clock start time and the step count the last `learn` call began at (SB3's speed logging), then
+    `reproducible_zip`."""
     raw = io.BytesIO()
-    model.save(raw, exclude=["start_time"])
+    model.save(raw, exclude=["start_time", "_num_timesteps_at_start"])
     with atomic_path(path) as tmp:
         tmp.write_bytes(reproducible_zip(raw.getvalue()))
 

@@ -8,21 +8,18 @@ One run per dataset × reward:
 
     python -m stages.agent maze16_10k tdc        # what `dvc repro` runs
 
-Writes `data/agents/<dataset>/<reward>/model.zip` (stable-baselines3's format;
-`model.maze_run` holds the dataset, reward and checkpoint_every) and
+Writes `data/agents/<dataset>/<reward>/model.zip` (stable-baselines3's format without pickle,
+stages/agent/model_file.py; `maze_run` holds the dataset, reward, checkpoint_every and policy) and
 `reports/agents/<dataset>/<reward>/{metrics.json, curves.tsv, curves.png}`. Every
-`agent.save_every` rollouts a resume file goes beside the model (`.resume.zip`
-and `.resume.json`, with the curves so far): an interrupted run resumes there,
-its timestep count and curves continuing. Same params → same curves on the same
-machine and thread count, but for the timing columns; a resumed run restarts its
-episodes at maze 0 and its random streams, so it is not step for step the run it
-replaces.
+`agent.save_every` rollouts a resume folder `.resume/` goes beside the model
+(stages/agent/resume.py): a run interrupted anywhere resumes from the last one and ends with the
+model bytes of an uninterrupted run. Same params → same curves on the same machine and thread count,
+but for the timing columns.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import time
@@ -36,7 +33,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
 from stages import paper
-from stages.agent.model_file import load_model, policy_kwargs, run_record, save_model, schedules
+from stages.agent.model_file import policy_kwargs, run_record, save_model, schedules
+from stages.agent.resume import discard_resume, load_resume, save_resume
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, pid_lock, write_json
 from stages.encoders.data import fingerprint
@@ -144,18 +142,22 @@ class PhaseTimer(BaseCallback):
 class TrainingLog(PhaseTimer):
     """Episode-end figures → one curve row per rollout; the progress bar; resume files between rollouts."""
 
-    def __init__(self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1):
+    def __init__(
+        self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1,
+        returns: np.ndarray | None = None, recent: list[tuple[int, int, float, float]] = (),
+    ):  # fmt: skip
         super().__init__(update_threads)
         self.rows, self.total, self.save_every, self.save = rows, total, save_every, save
-        self.recent: deque[tuple[int, int, float, float]] = deque(maxlen=WINDOW)
+        self.recent: deque[tuple[int, int, float, float]] = deque(recent, maxlen=WINDOW)
         self.episodes = int(rows[-1]["episodes"]) if rows else 0
         self.progress = progress
-        self._returns: np.ndarray | None = None
+        self._returns = None if returns is None else np.array(returns, dtype=np.float64)  # a resumed run's
         self._mark, self._steps_at_mark = 0.0, 0
         self._bar: tqdm | None = None
 
     def _on_training_start(self) -> None:
-        self._returns = np.zeros(self.training_env.num_envs)
+        if self._returns is None:
+            self._returns = np.zeros(self.training_env.num_envs)
         self._mark, self._steps_at_mark = time.perf_counter(), self.num_timesteps
         if self.progress:
             self._bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True, smoothing=0.1)
@@ -240,14 +242,12 @@ def run_agent(
     """Train one agent; returns the metrics written to `report_dir/metrics.json`."""
     t0 = time.perf_counter()
     model_path, report_dir = Path(model_path), Path(report_dir)
+    threads = update_threads(params)
+    torch.set_num_threads(threads)  # the checkpoints' embedding too
+    env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation)
+    mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
     # One process at a time writes a run's resume files and model (a dvc process killed leaves its stage running).
     with pid_lock(model_path.with_name(".agent.lock")):
-        threads = update_threads(params)
-        torch.set_num_threads(threads)  # the checkpoints' embedding too
-        env = make_env(
-            dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation
-        )
-        mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
         # What a resume file must match to be resumed from: every input that changes the run.
         key = fingerprint(
             {
@@ -257,24 +257,19 @@ def run_agent(
                 "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
             }
         )  # fmt: skip
-        resume_zip, resume_json = model_path.with_name(".resume.zip"), model_path.with_name(".resume.json")
+        resume_dir = model_path.with_name(".resume")
         rows: list[dict] = []
         spent = {"rollout_seconds": 0.0, "update_seconds": 0.0, "train_seconds": 0.0}
-        model = None
-        if resume_zip.exists() and resume_json.exists():
-            try:
-                state = json.loads(resume_json.read_text())
-                if state.get("fingerprint") == key:
-                    model = load_model(resume_zip, env=env, device=params.device)
-                    rows, spent = state["rows"], state["spent"]
-                    if progress:
-                        print(f"resuming from {resume_zip} at {model.num_timesteps:,} steps")
-            except (InputError, ValueError, KeyError, AttributeError) as e:  # broken: start afresh, as the encoders do
-                said = " ".join(str(e).split())
-                print(f"discarding the broken resume files {resume_zip.name}, {resume_json.name}: {said}")
-                model, rows = None, []
-                resume_zip.unlink()
-                resume_json.unlink()
+        model = resumed = None
+        try:
+            resumed = load_resume(resume_dir, key, env, params.device)
+        except (InputError, ValueError, KeyError, OSError) as e:  # broken: start afresh, as the encoders do
+            print(f"discarding the broken resume folder {resume_dir}: {' '.join(str(e).split())}")
+            discard_resume(resume_dir)
+        if resumed is not None:
+            model, rows, spent = resumed.model, resumed.rows, resumed.spent
+            if progress:
+                print(f"resuming from {resume_dir} at {model.num_timesteps:,} steps")
         if model is None:
             model = make_ppo(env, params)
         goal = env.observation_space.spaces.get("goal")
@@ -286,16 +281,18 @@ def run_agent(
 
         t_train = time.perf_counter()
 
-        def save_resume():
+        def write_resume():
             elapsed = {
                 "rollout_seconds": spent["rollout_seconds"] + log.rollout_seconds,
                 "update_seconds": spent["update_seconds"] + log.update_seconds,
                 "train_seconds": spent["train_seconds"] + time.perf_counter() - t_train,
             }
-            save_model(model, resume_zip)
-            write_json(resume_json, {"fingerprint": key, "rows": rows, "spent": elapsed})
+            save_resume(resume_dir, model, env.env, log, {"fingerprint": key, "rows": rows, "spent": elapsed})
 
-        log = TrainingLog(rows, params.total_timesteps, params.save_every, save_resume, progress, threads)
+        log = TrainingLog(rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
+                          *((resumed.returns, resumed.recent) if resumed else ()))  # fmt: skip
+        if resumed is not None:
+            resumed.restore_random_streams()  # last: building the model and env drew from them
         remaining = params.total_timesteps - model.num_timesteps
         if remaining > 0:
             model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
@@ -318,8 +315,7 @@ def run_agent(
             "update_threads": threads,
         }
         write_json(report_dir / "metrics.json", metrics)
-        resume_zip.unlink(missing_ok=True)  # the run is complete; nothing to resume
-        resume_json.unlink(missing_ok=True)
+        discard_resume(resume_dir)  # the run is complete; nothing to resume
         return metrics
 
 

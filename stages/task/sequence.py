@@ -555,6 +555,23 @@ class MazeSequenceEnv(VectorEnv):
             info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = scores[MEAN_STEPS], done
         return info
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every env's place in its episode (mazes, agents, doors, pointers, counters), copied: with
+        `set_state`, a resumed run steps on as the run it continues (the embedding cache only saves time)."""
+        b = self.batch
+        return {"grids": b.grids.copy(), "state": b.state.copy(), "door_pos": b.door_pos.copy(),
+                "episode": self.episode.copy(), "flags": self._flags.copy(),
+                "num_ended": np.array(self._num_ended)}  # fmt: skip
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        b = self.batch
+        for target, key in ((b.grids, "grids"), (b.state, "state"), (b.door_pos, "door_pos"),
+                            (self.episode, "episode"), (self._flags, "flags")):  # fmt: skip
+            if state[key].shape != target.shape:
+                raise ValueError(f"env state {key!r}: shape {state[key].shape}, expected {target.shape}")
+            target[...] = state[key]  # in place: the kernels hold these arrays
+        self._num_ended = int(state["num_ended"])
+
     # ------------------------------------------------------------ gymnasium API
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
