@@ -13,6 +13,7 @@ import torch
 from tiny import write_encoder
 
 from stages.agent.model_file import AgentModelError, load_model
+from stages.agent.resume import load_resume
 from stages.agent.train import make_env, make_ppo, run_agent
 from stages.errors import BadFileError
 from stages.params import AgentParams, PolicyParams, TaskParams
@@ -68,16 +69,17 @@ def test_a_pickle_bearing_model_file_is_refused_and_runs_nothing(trained, tmp_pa
     assert marker.exists()
 
 
-def test_a_pickle_bearing_resume_file_is_refused_and_runs_nothing(trained, tmp_path):
+def test_a_pickle_bearing_resume_folder_is_refused_and_runs_nothing(trained, tmp_path):
     ds, demos, encoder, model = trained
     marker = tmp_path / "pwned"
     serialized = base64.b64encode(pickle.dumps(Payload(marker))).decode()
-    out = tmp_path / "run"
-    out.mkdir()
-    rewrite(model, out / ".resume.zip", lambda d: d.update({"lr_schedule": {":serialized:": serialized}}))
-    (out / ".resume.json").write_text(json.dumps({"fingerprint": "any", "rows": [], "spent": {}}))
-    with pytest.raises(AgentModelError, match=r"\.resume\.zip: carries pickled entries"):
-        load_model(out / ".resume.zip")
+    folder = tmp_path / ".resume"
+    folder.mkdir()
+    rewrite(model, folder / "model.zip", lambda d: d.update({"lr_schedule": {":serialized:": serialized}}))
+    (folder / "state.json").write_text(json.dumps({"fingerprint": "this run", "rows": [], "spent": {}}))
+    env = make_env(ds, "tdc", 4, TASK, 2, demos, encoder)
+    with pytest.raises(AgentModelError, match=r"\.resume/model\.zip: carries pickled entries"):
+        load_resume(folder, "this run", env, "cpu")
     assert not marker.exists()
 
 
