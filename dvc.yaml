@@ -47,9 +47,8 @@ stages:
   tdc:
     foreach: ${datasets}
     do:
-      # Idle OpenMP threads spin through a training step's many small ops (16×16: ~10 % more
-      # pairs/s). With other heavy work on the cores set PASSIVE: spinning threads then starve
-      # each other (measured: 287 vs 1642 pairs/s with another job running).
+      # Idle OpenMP threads spin through a training step's many small ops instead of sleeping;
+      # with other heavy work on the cores set PASSIVE (README, Speed).
       cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.tdc ${key}
       deps:
         - stages/tdc.py
@@ -79,9 +78,8 @@ stages:
   vae:
     foreach: ${datasets}
     do:
-      # Idle OpenMP threads spin through a training step's many small ops (16×16: ~10 % more
-      # pairs/s). With other heavy work on the cores set PASSIVE: spinning threads then starve
-      # each other (measured: 287 vs 1642 pairs/s with another job running).
+      # Idle OpenMP threads spin through a training step's many small ops instead of sleeping;
+      # with other heavy work on the cores set PASSIVE (README, Speed).
       cmd: OMP_WAIT_POLICY=ACTIVE python -m stages.vae ${key}
       deps:
         - stages/vae.py

@@ -62,19 +62,19 @@ tdc:
   precision: auto       # bf16 autocast on CPUs with bf16 units (avx512_bf16 / AMX) and on CUDA
   threads: 0            # torch CPU threads; 0 = one per core, but one for 8x8 grids (faster there)
   eval_batch_size: 2048
-  augment: dihedral     # each train pair under one of the grid's 8 rotations/mirrors (the paper: none);
-                        # 8x8 x1k within maze 97.3 -> 98.4 % (it generalises from 800 mazes)
+  augment: dihedral     # each train pair under one of the grid's 8 rotations/mirrors (the paper: none):
+                        # labels survive it, and the few-maze datasets generalise better (README, Encoders)
   seed: 0
 # Per dataset, the tdc keys its TDC sets otherwise: one entry per dataset ({} = none; stage
-# tdc@<dataset> depends on its own entry only). 16x16 x10 000 is the slowest to learn (at 16 epochs
-# it reaches 95.7 %; at lr 2e-3 95.9 %), so it gets the largest share of the budget.
+# tdc@<dataset> depends on its own entry only). 16x16 x10 000 is the slowest to learn, so it gets the
+# largest share of the budget (README, Encoders).
 tdc_by_dataset:
   maze8_1k: {}
   maze8_10k: {epochs: 12}
   maze16_1k: {}
   maze16_10k: {epochs: 32, lr: 2.0e-3}
 vae:
-  epochs: 15            # the paper's count (of smaller epochs); the agent needs it: 8x8 x1k decodes it in 1 % of frames after 10, 26 % after 20
+  epochs: 15            # the paper's count (of smaller epochs); fewer leave the agent's cell undecoded
   epoch_size: 25000     # frames per epoch; 0 = all train frames
   val_size: 20000       # frames of the first 20k val pairs; 0 = all
   batch_size: 128
@@ -83,8 +83,7 @@ vae:
   warmup: 0.15          # (onecycle only)
   kl_warmup_epochs: 3   # KL weight 1/4, 2/4, 3/4, then 1: without it the latent ignores the agent
   agent_weight: 50      # the agent's cell counts 50x in the training reconstruction (1 = the plain ELBO):
-                        # without it the latent ignores the one-cell agent (16x16 x1k: decoded in 0 % of
-                        # test frames; 51 % at 10, 99.7 % at 50, test -ELBO 104.1 / 105.0 / 104.7)
+                        # without it the latent ignores the one-cell agent (README, Encoders)
   patience: 10          # early stopping on the validation negative ELBO
   channels: 64
   latent_dim: 32        # the paper's
