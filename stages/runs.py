@@ -145,7 +145,7 @@ def comparison_png(experiment: Path, path: Path) -> None:
     runs = []
     for i, p in enumerate(sorted(Path(experiment).rglob("run.json"))):
         run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
-        label = f"{run['dataset']} {run['reward']} {run['variant']} seed {run['seed']}"
+        label = f"{run['variant']} {run['seed']}"  # the title says the experiment
         runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves)))
 
     def lines(column, by_time=False):
@@ -158,11 +158,12 @@ def comparison_png(experiment: Path, path: Path) -> None:
             for label, color, c, ts in runs
         ]
 
-    line_panels(path, f"{Path(experiment).name}: runs side by side",
-                [("max checkpoint crossed", lines("max_checkpoint")), ("mazes solved per episode",
-                 lines("mazes_solved"))], "timesteps")  # fmt: skip
-    line_panels(path.with_name(path.stem + "_seconds.png"), f"{Path(experiment).name}: per second of training",
-                [("max checkpoint crossed", lines("max_checkpoint", by_time=True))], "training seconds")  # fmt: skip
+    name = Path(experiment).name
+    panels = [("max checkpoint crossed", lines("max_checkpoint")), ("mazes solved per episode", lines("mazes_solved"))]
+    line_panels(path, f"{name}: each run (variant, seed) against timesteps", panels, "timesteps")
+    per_second = [("max checkpoint crossed", lines("max_checkpoint", by_time=True))]
+    title = f"{name}: each run (variant, seed) against its training seconds"
+    line_panels(path.with_name(path.stem + "_seconds.png"), title, per_second, "training seconds")
 
 
 def main(argv: list[str] | None = None) -> None:

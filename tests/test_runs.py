@@ -10,7 +10,7 @@ from stages.agent.train import run_agent
 from stages.errors import BadFileError, MissingFileError
 from stages.evaluate import run_evaluate
 from stages.params import AgentParams, DatasetParams, EvaluateParams, PairsParams, PolicyParams, TaskParams
-from stages.runs import COLUMNS, read_runs, summarise, write_runs
+from stages.runs import COLUMNS, comparison_png, read_runs, summarise, wall_seconds, write_runs
 
 DATASET = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=7)
 AGENT = AgentParams(
@@ -72,3 +72,14 @@ def test_bad_run_folders_name_the_file(experiment, tmp_path):
     (bad / "run/run.json").write_text("{not json")
     with pytest.raises(BadFileError, match=r"run\.json: not a readable JSON file"):
         write_runs(bad)
+
+
+def test_wall_seconds_sum_each_rollouts_steps_over_its_rate():
+    rows = [{"timesteps": 100, "steps_per_second": 50.0}, {"timesteps": 300, "steps_per_second": 100.0}]
+    assert wall_seconds(rows) == [2.0, 4.0]
+
+
+def test_the_comparison_figures_are_drawn(experiment, tmp_path):
+    comparison_png(experiment, tmp_path / "comparison.png")
+    for name in ("comparison.png", "comparison_seconds.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
