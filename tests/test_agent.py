@@ -388,6 +388,7 @@ run_agent("tiny8", DatasetParams(**a["ds"]), "tdc", 4, TaskParams(**a["task"]), 
 
 
 def test_a_run_killed_by_sigkill_resumes_to_the_same_model_bytes(world, tmp_path):
+    """And while the killed run lived, a second one refused to write beside it."""
     import os
     import signal
     import subprocess
@@ -395,8 +396,10 @@ def test_a_run_killed_by_sigkill_resumes_to_the_same_model_bytes(world, tmp_path
     import time
     from pathlib import Path
 
+    from stages.errors import BusyError
+
     ds, demos, encoders = world[8]
-    params = TINY.model_copy(update=dict(total_timesteps=64 * 40))
+    params = TINY.model_copy(update=dict(total_timesteps=64 * 100))
     out = tmp_path / "killed" / "tdc"
     args = dict(ds=ds.model_dump(), task=TASK.model_dump(), agent=params.model_dump(), demos=str(demos),
                 encoder=str(encoders["tdc"]), out=str(out))  # fmt: skip
@@ -406,6 +409,10 @@ def test_a_run_killed_by_sigkill_resumes_to_the_same_model_bytes(world, tmp_path
     deadline = time.monotonic() + 120
     while not (out / ".resume/state.json").exists() and child.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    assert child.poll() is None, "the run ended before a second one could try"
+    # While it lives (an orphan of a killed dvc, say), a second run refuses.
+    with pytest.raises(BusyError, match=rf"\.agent\.lock: process {child.pid} is writing these outputs"):
+        train(world, tmp_path / "killed", "tdc", params=params)
     child.send_signal(signal.SIGKILL)
     child.wait()
     assert not (out / "model.zip").exists(), "the run ended before it could be killed"
@@ -417,3 +424,26 @@ def test_a_run_killed_by_sigkill_resumes_to_the_same_model_bytes(world, tmp_path
     train(world, tmp_path / "whole", "tdc", params=params)
     assert (out / "model.zip").read_bytes() == (tmp_path / "whole/tdc/model.zip").read_bytes()
     assert curves(out) == curves(tmp_path / "whole/tdc")
+
+
+def test_a_mazes_file_without_first_frame_stops_agent_and_evaluate_naming_it(world, tmp_path):
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    from stages.errors import BadFileError
+    from stages.evaluate import run_evaluate
+    from stages.params import EvaluateParams, PairsParams
+
+    ds, demos, encoders = world[8]
+    broken = tmp_path / "demos"
+    shutil.copytree(demos, broken)
+    pq.write_table(pq.read_table(demos / "mazes.parquet").drop_columns(["first_frame"]), broken / "mazes.parquet")
+    said = r"demos/mazes\.parquet: not a mazes file; it lacks the columns \['first_frame'\]"
+    with pytest.raises(BadFileError, match=said):
+        run_agent("tiny8", ds, "tdc", 4, TASK, TINY, broken, encoders["tdc"], tmp_path / "m.zip", tmp_path / "r")
+    model = tmp_path / "good"
+    train(world, model, "tdc")
+    with pytest.raises(BadFileError, match=said):
+        run_evaluate("tiny8", ds, "tdc", 4, TASK, PairsParams(), EvaluateParams(seeds=0, gif_mazes=0), broken,
+                     encoders["tdc"], model / "tdc/model.zip", tmp_path / "r.mcap", tmp_path / "e")  # fmt: skip
