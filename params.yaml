@@ -131,7 +131,8 @@ agent:
     hidden: null        # the grid features; null = the net's own (patch, conv: 128; paper: 512)
     goal_input: concat  # the goal's features beside the grid's; gru: the goal sets a GRU cell's state (the paper)
     goal_features: 64   # (concat) the goal's width
-    goal_norm: none     # unit: the goal mean-centred and L2-normalised (the paper's embedding network)
+    goal_norm: unit     # the goal mean-centred and L2-normalised, as the paper's embedding network outputs it
+                        # (none: raw); it learns more (reports/experiments/agent_probes)
     net_arch: [64]      # SB3's policy and value heads
     precision: auto     # the extractor in bf16 where the CPU has bf16 units
   save_every: 50        # rollouts between resumable checkpoints

@@ -332,9 +332,10 @@ def experiment_tables(root: Path) -> str:
             if key not in stats[column]:
                 return "–"
             mean, std, n = stats[column][key]
-            pct = column.startswith("heldout")
-            value = f"{100 * mean:.0f} %" if pct else f"{mean:,.3g}" if mean < 1000 else f"{mean:,.0f}"
-            return value if n == 1 else f"{value} ± {100 * std:.0f}" if pct else f"{value} ± {std:.2g}"
+            if column.startswith("heldout"):
+                return f"{100 * mean:.0f} %" + (f" ± {100 * std:.0f}" if n > 1 else "")
+            num = lambda v: f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"  # noqa: E731
+            return num(mean) + (f" ± {num(std)}" if n > 1 else "")
 
         runs = summarise(rows, "timesteps")
         body = [[*k, runs[k][2], *(cell(c, k) for c in columns.values())] for k in keys]
