@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 
-from stages.agent.model_file import load_model
+from stages.agent.model_file import load_model, save_model
 from stages.atomic import atomic_dir, write_json
 
 
@@ -46,8 +46,6 @@ class Resumed:
 def save_resume(folder: Path, model: PPO, sequence_env, log, meta: dict) -> None:
     """Write the resume folder (between an update and the next rollout). `sequence_env`: the MazeSequenceEnv
     the model steps; `log`: its TrainingLog; `meta`: fingerprint, rows, spent (JSON)."""
-    from stages.agent.model_file import save_model
-
     arrays = {f"env_{k}": v for k, v in sequence_env.get_state().items()}
     arrays.update({f"obs_{k}": v for k, v in model._last_obs.items()})
     arrays["episode_starts"] = np.asarray(model._last_episode_starts)

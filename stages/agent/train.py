@@ -100,9 +100,7 @@ def ppo_settings(params: AgentParams) -> dict:
 def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     """SB3 PPO with the paper's settings and our features extractor."""
     bf16 = policy_bf16(params.policy.precision, params.device)
-    model = PPO("MultiInputPolicy", env, policy_kwargs=policy_kwargs(params.policy, bf16), **ppo_settings(params))
-    model.observation_space.seed(params.seed)  # its generator state is saved with the model
-    return model
+    return PPO("MultiInputPolicy", env, policy_kwargs=policy_kwargs(params.policy, bf16), **ppo_settings(params))
 
 
 class PhaseTimer(BaseCallback):
