@@ -14,6 +14,13 @@ stages:
         - stages/world/minigrid_env.py
         - stages/world/render.py
         - stages/expert/bfs.py
+        - stages/__init__.py
+        - stages/atomic.py
+        - stages/errors.py
+        - stages/expert/__init__.py
+        - stages/params.py
+        - stages/paths.py
+        - stages/world/__init__.py
       params:
         - datasets.${key}
         - demos
@@ -34,6 +41,14 @@ stages:
         - stages/expert/oracle.py
         - stages/expert/bfs.py
         - data/demos/${key}/frames.parquet
+        - stages/__init__.py
+        - stages/atomic.py
+        - stages/errors.py
+        - stages/expert/__init__.py
+        - stages/params.py
+        - stages/paths.py
+        - stages/world/__init__.py
+        - stages/world/maze.py
       params:
         - datasets.${key}
         - pairs
@@ -63,6 +78,14 @@ stages:
         - data/demos/${key}/frames.parquet
         - data/pairs/${key}
         - reports/pairs/${key}.json
+        - stages/__init__.py
+        - stages/atomic.py
+        - stages/encoders/__init__.py
+        - stages/errors.py
+        - stages/params.py
+        - stages/paths.py
+        - stages/world/__init__.py
+        - stages/world/maze.py
       params:
         - datasets.${key}
         - pairs.buckets
@@ -92,6 +115,14 @@ stages:
         - stages/world/render.py
         - data/demos/${key}/frames.parquet
         - data/pairs/${key}
+        - stages/__init__.py
+        - stages/atomic.py
+        - stages/encoders/__init__.py
+        - stages/errors.py
+        - stages/params.py
+        - stages/paths.py
+        - stages/world/__init__.py
+        - stages/world/maze.py
       params:
         - datasets.${key}
         - vae
@@ -120,6 +151,17 @@ stages:
         - data/pairs/${key}
         - data/encoders/${key}/tdc.safetensors
         - data/encoders/${key}/vae.safetensors
+        - stages/__init__.py
+        - stages/atomic.py
+        - stages/encoders/__init__.py
+        - stages/encoders/data.py
+        - stages/encoders/train.py
+        - stages/errors.py
+        - stages/expert/__init__.py
+        - stages/params.py
+        - stages/paths.py
+        - stages/world/__init__.py
+        - stages/world/maze.py
       params:
         - analysis
       outs:
@@ -150,6 +192,20 @@ stages:
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
       - data/encoders/${item.dataset}/${item.reward}.safetensors
+      - stages/__init__.py
+      - stages/agent/__init__.py
+      - stages/agent/__main__.py
+      - stages/agent/resume.py
+      - stages/atomic.py
+      - stages/encoders/__init__.py
+      - stages/encoders/data.py
+      - stages/encoders/train.py
+      - stages/errors.py
+      - stages/jit.py
+      - stages/params.py
+      - stages/paths.py
+      - stages/world/__init__.py
+      - stages/world/layout_kernel.py
     params:
       - datasets.${item.dataset}
       - checkpoint_every
@@ -182,6 +238,20 @@ stages:
         - stages/records.py
         - data/demos/${item}/frames.parquet
         - data/demos/${item}/mazes.parquet
+        - stages/__init__.py
+        - stages/agent/__init__.py
+        - stages/agent/__main__.py
+        - stages/agent/resume.py
+        - stages/atomic.py
+        - stages/encoders/__init__.py
+        - stages/encoders/data.py
+        - stages/encoders/train.py
+        - stages/errors.py
+        - stages/jit.py
+        - stages/params.py
+        - stages/paths.py
+        - stages/world/__init__.py
+        - stages/world/layout_kernel.py
       params:
         - datasets.${item}
         - checkpoint_every
@@ -214,6 +284,16 @@ stages:
       - data/demos/${item.dataset}/mazes.parquet
       - data/encoders/${item.dataset}/${item.reward}.safetensors
       - data/agents/${item.dataset}/${item.reward}/model.zip
+      - stages/__init__.py
+      - stages/agent/__init__.py
+      - stages/atomic.py
+      - stages/encoders/__init__.py
+      - stages/encoders/data.py
+      - stages/encoders/train.py
+      - stages/errors.py
+      - stages/jit.py
+      - stages/params.py
+      - stages/paths.py
     params:
       - datasets.${item.dataset}
       - checkpoint_every
@@ -245,6 +325,16 @@ stages:
         - data/demos/${item}/frames.parquet
         - data/demos/${item}/mazes.parquet
         - data/agents/${item}/sparse/model.zip
+        - stages/__init__.py
+        - stages/agent/__init__.py
+        - stages/atomic.py
+        - stages/encoders/__init__.py
+        - stages/encoders/data.py
+        - stages/encoders/train.py
+        - stages/errors.py
+        - stages/jit.py
+        - stages/params.py
+        - stages/paths.py
       params:
         - datasets.${item}
         - checkpoint_every
@@ -272,6 +362,13 @@ stages:
       - reports/agents
       - reports/eval
       - reports/experiments
+      - stages/__init__.py
+      - stages/atomic.py
+      - stages/errors.py
+      - stages/params.py
+      - stages/paths.py
+      - stages/world/__init__.py
+      - stages/world/maze.py
     params:
       - datasets
       - checkpoint_every
