@@ -33,7 +33,7 @@ from stable_baselines3 import PPO
 from tqdm import tqdm
 
 from stages import paper
-from stages.agent.model_file import AgentModelError, load_model, read_run_record
+from stages.agent.model_file import AgentModelError, load_model  # noqa: F401  (re-exported)
 from stages.atomic import atomic_path, write_json
 from stages.errors import run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
@@ -326,14 +326,8 @@ def write_gif(path: Path, conditions: list[Condition], episodes: dict[str, list[
 def load_agent(model_path: Path, dataset: DatasetParams, reward: str, checkpoint_every: int) -> PPO:
     """The trained model, read without unpickling (`model_file`); a clear error if it is not one of this
     dataset's grid and this reward."""
-    model_path = Path(model_path)
-    run = read_run_record(model_path)
     want = {"grid_size": dataset.grid_size, "reward": reward, "checkpoint_every": checkpoint_every}
-    wrong = {k: (run.get(k), v) for k, v in want.items() if run.get(k) != v}
-    if wrong:
-        said = ", ".join(f"{k} {got!r} (expected {exp!r})" for k, (got, exp) in wrong.items())
-        raise AgentModelError(f"{model_path}: a model trained with {said}")
-    return load_model(model_path, device="cpu")
+    return load_model(Path(model_path), device="cpu", expect=want)
 
 
 def evaluate_agent(conditions: list[Condition], policy_for: Callable[[Condition], Policy], progress=False):

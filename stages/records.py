@@ -370,20 +370,19 @@ def read_pairs(
     if not shards:
         raise MissingFileError(f"{split_dir}: no pair shards (part-*.parquet); run the pairs stage first")
     expected = [c.name for c in PAIR_COLUMNS]
-    tables = []
+    parts = []
     for shard in shards:
         table = _read_parquet(shard)
         if table.column_names != expected:
             raise BadFileError(f"{shard}: not a pair shard; columns {table.column_names}, expected {expected}")
+        cols = {c: table[c].to_numpy() for c in expected}
         if num_frames is not None and len(table):
-            top = max(pa.compute.max(table["a"]).as_py(), pa.compute.max(table["b"]).as_py())
-            if top >= num_frames or pa.compute.min(table["a"]).as_py() < 0:
+            top = max(cols["a"].max(), cols["b"].max())
+            if top >= num_frames or cols["a"].min() < 0:
                 raise BadFileError(f"{shard}: references frame {top}, but the video has {num_frames} frames")
-        _check_labels(shard, {c: table[c].to_numpy() for c in ("a", "b", "dt", "bucket", "same_maze", "maze_a",
-                                                                "maze_b")}, buckets)  # fmt: skip
-        tables.append(table)
-    table = pa.concat_tables(tables)
-    return PairSplit(**{c: table[c].to_numpy() for c in expected})
+        _check_labels(shard, cols, buckets)
+        parts.append(cols)
+    return PairSplit(**{c: np.concatenate([p[c] for p in parts]) for c in expected})
 
 
 def _check_labels(shard: Path, p: dict[str, np.ndarray], buckets: list[tuple[int, int]] | None) -> None:

@@ -43,11 +43,13 @@ def _cell(value: str, column: str):
 
 def read_tsv(path: Path) -> list[dict] | None:
     """A TSV (curves, runs) as dicts, numbers as numbers and None for empty cells; None if the file is missing."""
-    if not Path(path).exists():
-        return None
+    return _parse_tsv(path)[1] if Path(path).exists() else None
+
+
+def _parse_tsv(path: Path) -> tuple[list[str], list[dict]]:
     head, *lines = Path(path).read_text().splitlines()
     cols = head.split("\t")
-    return [{c: _cell(v, c) for c, v in zip(cols, line.split("\t"))} for line in lines]
+    return cols, [{c: _cell(v, c) for c, v in zip(cols, line.split("\t"))} for line in lines]
 
 
 def _read(path: Path) -> dict:
@@ -106,12 +108,11 @@ def write_runs(experiment: Path) -> Path:
 
 def read_runs(path: Path) -> list[dict]:
     """runs.tsv as dicts (`read_tsv`), checked to be a runs table."""
-    rows = read_tsv(path)
-    if rows is None:
+    if not Path(path).exists():
         raise MissingFileError(f"{path}: no runs table")
-    head = Path(path).read_text().split("\n", 1)[0].split("\t")
-    if tuple(head[: len(KEYS)]) != KEYS:
-        raise BadFileError(f"{path}: a runs table starts with the columns {list(KEYS)}, got {head[:4]}")
+    cols, rows = _parse_tsv(path)
+    if tuple(cols[: len(KEYS)]) != KEYS:
+        raise BadFileError(f"{path}: a runs table starts with the columns {list(KEYS)}, got {cols[:4]}")
     return rows
 
 

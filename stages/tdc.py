@@ -144,9 +144,6 @@ def run_tdc(
     ranges = [(b[0], b[-1]) for b in buckets]  # as pairs.bucket_ranges
     data = load_encoder_data(frames_path, pairs_dir, dataset.grid_size, ranges).limit_val(params.val_size)
     labels = ["-".join(map(str, b)) for b in buckets]
-    top = max(int(p.bucket.max()) for p in data.pairs.values())
-    if top >= len(buckets):
-        raise ValueError(f"{pairs_dir}: pairs hold bucket {top}, but pairs.buckets lists {len(buckets)} buckets")
     runtime = resolve_runtime(params, dataset.grid_size)
     cfg = NetConfig(
         kind="tdc",

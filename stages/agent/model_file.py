@@ -66,6 +66,11 @@ def schedules(params: AgentParams) -> dict:
     return {"learning_rate": lr, "lr_schedule": FloatSchedule(lr), "clip_range": FloatSchedule(params.clip_range)}
 
 
+#: What `maze_run` holds (`run_record`), and what a file must have to be read back.
+RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf16", "goal_dim", "learning_rate",
+            "clip_range")  # fmt: skip
+
+
 def run_record(dataset: str, grid_size: int, reward: str, every: int, params: AgentParams, bf16: bool, goal_dim):
     """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file."""
     return {
@@ -149,17 +154,20 @@ def read_run_record(path: Path) -> dict:
     if pickled:
         raise AgentModelError(f"{path}: carries pickled entries {pickled} (code that loading would run): refused")
     run = data.get("maze_run")
-    keys = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf16", "goal_dim", "learning_rate",
-            "clip_range")  # fmt: skip
-    if not isinstance(run, dict) or any(k not in run for k in keys):
+    if not isinstance(run, dict) or any(k not in run for k in RUN_KEYS):
         raise AgentModelError(f"{path}: not an agent model of this project (no complete maze_run record; "
                               "models written before this check was added need retraining)")  # fmt: skip
     return run
 
 
-def load_model(path: Path, env=None, device: str = "cpu") -> PPO:
-    """A model file as PPO, with `env` attached where given (its spaces must be the model's)."""
+def load_model(path: Path, env=None, device: str = "cpu", expect: dict | None = None) -> PPO:
+    """A model file as PPO, with `env` attached where given (its spaces must be the model's); with `expect`
+    ({record key: value}), AgentModelError unless the file's run record has those values."""
     run = read_run_record(path)
+    wrong = {k: (run.get(k), v) for k, v in (expect or {}).items() if run.get(k) != v}
+    if wrong:
+        said = ", ".join(f"{k} {got!r} (expected {exp!r})" for k, (got, exp) in wrong.items())
+        raise AgentModelError(f"{path}: a model trained with {said}")
     try:
         objects = rebuilt_objects(run)
     except (TypeError, ValueError, KeyError) as e:

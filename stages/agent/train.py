@@ -258,18 +258,18 @@ def run_agent(
         resume_dir = model_path.with_name(".resume")
         rows: list[dict] = []
         spent = {"rollout_seconds": 0.0, "update_seconds": 0.0, "train_seconds": 0.0}
-        model = resumed = None
+        resumed = None
         try:
             resumed = load_resume(resume_dir, key, env, params.device)
         except (InputError, ValueError, KeyError, OSError) as e:  # broken: start afresh, as the encoders do
             print(f"discarding the broken resume folder {resume_dir}: {' '.join(str(e).split())}")
             discard_resume(resume_dir)
-        if resumed is not None:
+        if resumed is None:
+            model = make_ppo(env, params)
+        else:
             model, rows, spent = resumed.model, resumed.rows, resumed.spent
             if progress:
                 print(f"resuming from {resume_dir} at {model.num_timesteps:,} steps")
-        if model is None:
-            model = make_ppo(env, params)
         goal = env.observation_space.spaces.get("goal")
         bf16 = model.policy.features_extractor.dtype == torch.bfloat16
         model.maze_run = run_record(
@@ -279,24 +279,27 @@ def run_agent(
 
         t_train = time.perf_counter()
 
-        def write_resume():
-            elapsed = {
+        def elapsed() -> dict:
+            """Seconds spent so far, the resumed runs' included."""
+            return {
                 "rollout_seconds": spent["rollout_seconds"] + log.rollout_seconds,
                 "update_seconds": spent["update_seconds"] + log.update_seconds,
                 "train_seconds": spent["train_seconds"] + time.perf_counter() - t_train,
             }
-            save_resume(resume_dir, model, env.env, log, {"fingerprint": key, "rows": rows, "spent": elapsed})
 
-        log = TrainingLog(rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
-                          *((resumed.returns, resumed.recent) if resumed else ()))  # fmt: skip
+        def write_resume():
+            save_resume(resume_dir, model, env.env, log, {"fingerprint": key, "rows": rows, "spent": elapsed()})
+
+        log = TrainingLog(
+            rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
+            returns=resumed.returns if resumed else None, recent=resumed.recent if resumed else (),
+        )  # fmt: skip
         if resumed is not None:
             resumed.restore_random_streams()  # last: building the model and env drew from them
         remaining = params.total_timesteps - model.num_timesteps
         if remaining > 0:
             model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
-        train_seconds = spent["train_seconds"] + time.perf_counter() - t_train
-        rollout_seconds = spent["rollout_seconds"] + log.rollout_seconds
-        update_seconds = spent["update_seconds"] + log.update_seconds
+        spent = elapsed()
 
         save_model(model, model_path)
         report_dir.mkdir(parents=True, exist_ok=True)
@@ -305,11 +308,11 @@ def run_agent(
         curves_png(report_dir / "curves.png", rows, title)
         metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
         metrics["timing"] = {
-            "train_seconds": round(train_seconds, 1),
+            "train_seconds": round(spent["train_seconds"], 1),
             "setup_seconds": round(setup_seconds, 1),
-            "rollout_seconds": round(rollout_seconds, 3),
-            "update_seconds": round(update_seconds, 3),
-            "steps_per_second": round(model.num_timesteps / max(train_seconds, 1e-9), 1),
+            "rollout_seconds": round(spent["rollout_seconds"], 3),
+            "update_seconds": round(spent["update_seconds"], 3),
+            "steps_per_second": round(model.num_timesteps / max(spent["train_seconds"], 1e-9), 1),
             "update_threads": threads,
         }
         write_json(report_dir / "metrics.json", metrics)
