@@ -179,6 +179,7 @@ stages:
     deps:
       - stages/agent/train.py
       - stages/agent/model_file.py
+      - stages/agent/rollout.py
       - stages/agent/policy.py
       - stages/agent/vec_env.py
       - stages/paper.py
@@ -211,6 +212,8 @@ stages:
       - checkpoint_every
       - task
       - agent
+      - pairs.split
+      - pairs.fractions
     outs:
       - data/agents/${item.dataset}/${item.reward}/model.zip:
           persist: true
@@ -226,6 +229,7 @@ stages:
       deps:
         - stages/agent/train.py
         - stages/agent/model_file.py
+        - stages/agent/rollout.py
         - stages/agent/policy.py
         - stages/agent/vec_env.py
         - stages/paper.py
@@ -257,6 +261,8 @@ stages:
         - checkpoint_every
         - task
         - agent
+        - pairs.split
+        - pairs.fractions
       outs:
         - data/agents/${item}/sparse/model.zip:
             persist: true
@@ -274,6 +280,7 @@ stages:
       - stages/evaluate.py
       - stages/paper.py
       - stages/agent/model_file.py
+      - stages/agent/rollout.py
       - stages/agent/policy.py
       - stages/task
       - stages/world
@@ -316,6 +323,7 @@ stages:
         - stages/evaluate.py
         - stages/paper.py
         - stages/agent/model_file.py
+        - stages/agent/rollout.py
         - stages/agent/policy.py
         - stages/task
         - stages/world

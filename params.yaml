@@ -31,6 +31,12 @@ pairs:
 # mazes in order, paid at every checkpoint_every-th frame of the video.
 task:
   tau: 1.0e-6         # checkpoint reached when ||phi(obs) - phi(checkpoint)|| < tau (the paper's)
+  tau_fraction: null  # or tau = this x the encoder's median distance between consecutive frames
+  embedding_norm: none # unit: compare mean-centred, L2-normalised embeddings (the paper's code); none: raw
+  window: 1           # any of the next `window` checkpoints pays (1: in order, the paper's)
+  start: first        # episodes begin at maze 0 (the paper's); random: at a train-split maze drawn per episode
+  shaping: 0.0        # potential-based shaping gamma*Phi(s') - Phi(s), Phi = -||phi(s) - phi(goal)|| (0: off)
+  observe_state: false # the policy also sees phi(s), its own state's embedding
   time_limit: 100     # steps allowed from one checkpoint (sparse: goal) to the next
   goal_reward: 0.0    # embedding reward: extra reward per maze goal (the paper: none)
   embed_batch: 4096   # frames per encoder call
@@ -136,6 +142,8 @@ agent:
     net_arch: [64]      # SB3's policy and value heads
     precision: auto     # the extractor in bf16 where the CPU has bf16 units
   save_every: 50        # rollouts between resumable checkpoints
+  heldout_every: 50     # rollouts between plays of held-out mazes (curves.tsv heldout_solved); 0: never
+  heldout_mazes: 20     # test-split mazes each play covers, one by one
   device: cpu           # a network this small runs faster on the CPU than through CUDA
   threads: 0            # torch threads of PPO's updates, 0 = one per core (rollouts run on one)
   seed: 0

@@ -174,8 +174,6 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
         raise SystemExit(f"{demos} missing: run `dvc repro demos@{dataset_name}` first")
     sequence = MazeSequence.from_demos(demos, 16, params.checkpoint_every)
     encoders = {"small conv encoder": random_conv_encoder(), "TDC network": tdc_network_encoder(params)}
-    t = params.task
-    task_args = (t.tau, t.time_limit, t.goal_reward, t.embed_batch)
     chunks = -(-PPO_STEPS // (chunk * n))  # timed apart, their actions drawn outside the timing
     total = chunks * chunk * n
     # Rows of the table: (label, steps/s of each repeat).
@@ -197,7 +195,7 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
             env.step(np.zeros(envs, dtype=np.int64))
             rates[label].append(_steps_per_second(env, rng.integers(0, 7, size=(steps, envs)), seed + r))
         for e, encoder in encoders.items():
-            make_task = partial(MazeSequenceEnv, sequence, n, "embedding", encoder, *task_args)
+            make_task = partial(MazeSequenceEnv, sequence, n, "embedding", encoder, params.task)
             make_task().step(np.zeros(n, dtype=np.int64))  # compiles the task's kernels (or loads them)
             spent, cold, frames = _time_task(make_task, lambda: rng.integers(0, 7, size=(chunk, n)), chunks, seed + r)
             all_steps, first, rest = task_rows[e]

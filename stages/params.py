@@ -119,9 +119,24 @@ class PairsParams(Section):
 
 
 class TaskParams(Section):
-    """The maze-sequence task (stages/task/sequence.py): the agent replays the video's mazes in order."""
+    """The maze-sequence task (stages/task/): the agent replays the video's mazes in order."""
 
     tau: float = Field(1e-6, ge=0.0, description="pay when ‖φ(obs) − φ(checkpoint)‖₂ < tau (the paper: 1e-6)")
+    tau_fraction: float | None = Field(
+        None, gt=0.0, le=100.0,
+        description="τ = this × the encoder's median distance between consecutive frames (null: tau as given)",
+    )  # fmt: skip
+    embedding_norm: Literal["none", "unit"] = Field(
+        "none", description="unit: compare embeddings mean-centred and L2-normalised (the paper's code); none: raw"
+    )
+    window: int = Field(1, ge=1, le=1000, description="any of the next `window` checkpoints pays (the paper: 1)")
+    start: Literal["first", "random"] = Field(
+        "first", description="where episodes begin: maze 0 (the paper) or a maze drawn from the train split"
+    )
+    shaping: float = Field(
+        0.0, ge=0.0, le=100.0, description="potential-based shaping γΦ(s′) − Φ(s), Φ = −‖φ(s) − φ(goal)‖ (0: off)"
+    )
+    observe_state: bool = Field(False, description="the policy also sees φ(s), its own state's embedding")
     time_limit: int = Field(100, ge=1, le=100_000, description="steps allowed to the next checkpoint (sparse: goal)")
     goal_reward: float = Field(0.0, ge=0.0, description="embedding reward: extra pay per maze goal (the paper: none)")
     embed_batch: int = Field(4096, ge=1, le=1_000_000, description="frames per encoder call (memory, not results)")
@@ -195,6 +210,13 @@ class AgentParams(Section):
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="GAE λ (the paper uses GAE; λ from the recipe)")
     policy: PolicyParams = Field(PolicyParams(), description="the policy network")
     save_every: int = Field(50, ge=1, le=10**9, description="rollouts between resume files")
+    heldout_every: int = Field(
+        50,
+        ge=0,
+        le=10**9,
+        description="rollouts between plays of held-out mazes (curves.tsv heldout_solved); 0 = never",
+    )
+    heldout_mazes: int = Field(20, ge=1, le=10_000, description="test-split mazes those plays cover, one by one")
     device: Literal["auto", "cpu", "cuda"] = Field("cpu", description="cpu: a network this small is faster on it")
     threads: int = Field(0, ge=0, le=512, description="torch threads of the updates; 0 = one per core")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="seeds the weights, the action sampling and minibatches")

@@ -5,10 +5,13 @@ import pytest
 from gymnasium.utils import seeding
 
 from stages.expert import MazeSolver
+from stages.params import TaskParams
 from stages.records import read_frames, read_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
 from stages.task.cache import EMPTY, _lookup, state_keys
-from stages.task.sequence import START_KEY, TABLE_BATCH, start_room_states
+from stages.task.env import TABLE_BATCH
+from stages.task.rule import START_KEY
+from stages.task.sequence import start_room_states
 from stages.world.maze import generate_layout
 
 
@@ -35,7 +38,7 @@ class Projection:
 def make(demo_dirs, size, every=4, n=1, reward="embedding", **kw):
     seq = MazeSequence.from_demos(demo_dirs[size], size, every)
     enc = Projection(size) if reward == "embedding" else None
-    return seq, MazeSequenceEnv(seq, n, reward, enc, **kw)
+    return seq, MazeSequenceEnv(seq, n, reward, enc, TaskParams(**kw))
 
 
 def play(env, actions):
@@ -241,14 +244,14 @@ def test_bad_input_names_the_value(demo_dirs, tmp_path):
         MazeSequence.from_demos(demo_dirs[8], 8, 0)
     seq = MazeSequence.from_demos(demo_dirs[8], 8, 4)
     enc = Projection(8)
-    with pytest.raises(ValueError, match=r"tau = -0.1: must be >= 0"):
-        MazeSequenceEnv(seq, 1, "embedding", enc, tau=-0.1)
+    with pytest.raises(ValueError, match=r"tau\n.*greater than or equal to 0"):
+        MazeSequenceEnv(seq, 1, "embedding", enc, TaskParams(tau=-0.1))
     with pytest.raises(ValueError, match="reward = 'dense'"):
         MazeSequenceEnv(seq, 1, "dense", enc)
     with pytest.raises(ValueError, match="needs an encoder"):
         MazeSequenceEnv(seq, 1, "embedding")
-    with pytest.raises(ValueError, match="time_limit = 0"):
-        MazeSequenceEnv(seq, 1, "sparse", time_limit=0)
+    with pytest.raises(ValueError, match="shaping and task.observe_state need embeddings"):
+        MazeSequenceEnv(seq, 1, "sparse", task=TaskParams(shaping=1.0))
     with pytest.raises(ValueError, match=r"encoder returned shape \(1,\)"):
         MazeSequenceEnv(seq, 1, "embedding", lambda f: np.zeros(len(f), np.float32))
     with pytest.raises(ValueError, match="non-finite"):

@@ -1,16 +1,18 @@
-"""The task's numba kernel against the plain reference (tests/task_reference.py), step for step:
-rewards, ends, observations, goal embeddings and infos over random mazes, actions, tau, time limits,
+"""The task's numba kernels against their specification (stages/task/reference.py), step for step:
+rewards, ends, observations, goal and state embeddings and infos over random mazes, actions, τ (given
+or a fraction of the step scale, on raw or unit embeddings), windows, starts, shaping, time limits,
 checkpoint spacings and both rewards."""
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from task_reference import ReferenceTask
 
 from stages.expert import MazeSolver
+from stages.params import TaskParams
 from stages.records import read_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
+from stages.task.reference import ReferenceTask
 
 
 def exact(frames):
@@ -35,9 +37,9 @@ def expert_action(ref: ReferenceTask, rng) -> int:
 def same(kernel, ref, where):
     k_obs, k_reward, k_term, k_trunc, k_info = kernel
     r_obs, r_reward, r_term, r_trunc, r_info = ref
-    np.testing.assert_array_equal(k_obs["grid"][0], r_obs["grid"], err_msg=f"{where}: grid")
-    if "goal" in r_obs:
-        np.testing.assert_array_equal(k_obs["goal"][0], r_obs["goal"], err_msg=f"{where}: goal embedding")
+    assert set(k_obs) == set(r_obs), where
+    for key in r_obs:
+        np.testing.assert_array_equal(k_obs[key][0], r_obs[key], err_msg=f"{where}: {key}")
     assert (float(k_reward[0]), bool(k_term[0]), bool(k_trunc[0])) == (r_reward, r_term, r_trunc), where
     for key, value in r_info.items():
         assert k_info[f"_{key}"][0], f"{where}: info {key} missing"
@@ -46,24 +48,39 @@ def same(kernel, ref, where):
     assert not extra, f"{where}: kernel infos {extra} the reference has not"
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     size=st.sampled_from([8, 16]),
     reward=st.sampled_from(["embedding", "sparse"]),
     every=st.sampled_from([1, 3, 4]),
     tau=st.sampled_from([1e-6, 3.5, 9.5, 12.5, 14.5, 30.0]),
+    tau_fraction=st.sampled_from([None, None, 0.3, 1.0]),
+    norm=st.sampled_from(["none", "unit"]),
+    window=st.sampled_from([1, 1, 2, 5]),
+    start=st.sampled_from(["first", "random"]),
+    shaping=st.sampled_from([0.0, 0.0, 0.5]),
+    observe_state=st.booleans(),
     time_limit=st.sampled_from([2, 6, 40]),
     goal_reward=st.sampled_from([0.0, 0.5]),
     guide=st.floats(0.0, 1.0),
     seed=st.integers(0, 2**16),
 )
-def test_the_kernel_follows_the_reference(worlds, size, reward, every, tau, time_limit, goal_reward, guide, seed):
+def test_the_kernel_follows_the_reference(
+    worlds, size, reward, every, tau, tau_fraction, norm, window, start, shaping, observe_state, time_limit,
+    goal_reward, guide, seed,
+):  # fmt: skip
     demos, mazes = worlds[size]
     seq = MazeSequence.from_demos(demos, size, every)
-    encoder = exact if reward == "embedding" else None
-    env = MazeSequenceEnv(seq, 1, reward, encoder, tau, time_limit, goal_reward)
-    ref = ReferenceTask(seq, mazes, reward, exact, tau, time_limit, goal_reward)
-    (obs, info), (r_obs, r_info) = env.reset(), ref.reset()
+    embedding = reward == "embedding"
+    task = TaskParams(
+        tau=tau, tau_fraction=tau_fraction, embedding_norm=norm, window=window, start=start, time_limit=time_limit,
+        goal_reward=goal_reward, shaping=shaping if embedding else 0.0, observe_state=observe_state and embedding,
+    )  # fmt: skip
+    encoder = exact if embedding else None
+    env = MazeSequenceEnv(seq, 1, reward, encoder, task, gamma=0.9)
+    ref = ReferenceTask(seq, mazes, reward, exact, task, gamma=0.9, seed=seed)
+    assert not embedding or env.tau == ref.tau
+    (obs, info), (r_obs, r_info) = env.reset(seed=seed), ref.reset()
     same((obs, np.zeros(1), np.zeros(1, bool), np.zeros(1, bool), info), (r_obs, 0.0, False, False, r_info), "reset")
     rng = np.random.default_rng(seed)
     for t in range(250):

@@ -9,7 +9,7 @@ from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor
 
 from stages.agent.train import make_ppo
 from stages.agent.vec_env import SB3VecEnv, SingleEnv
-from stages.params import AgentParams, PolicyParams
+from stages.params import AgentParams, PolicyParams, TaskParams
 from stages.records import read_frames, read_mazes, select_mazes
 from stages.task import MazeSequence, MazeSequenceEnv
 from stages.world.batched import BatchedRoomsMazeEnv
@@ -27,8 +27,8 @@ def encoder(frames):
 
 def test_sb3_check_env_passes(sequence):
     check_env(SingleEnv(BatchedRoomsMazeEnv(num_envs=1, size=8, max_steps=20)), warn=True)
-    check_env(SingleEnv(MazeSequenceEnv(sequence, 1, "embedding", encoder, time_limit=15)), warn=True)
-    check_env(SingleEnv(MazeSequenceEnv(sequence, 1, "sparse", time_limit=15)), warn=True)
+    check_env(SingleEnv(MazeSequenceEnv(sequence, 1, "embedding", encoder, TaskParams(time_limit=15))), warn=True)
+    check_env(SingleEnv(MazeSequenceEnv(sequence, 1, "sparse", task=TaskParams(time_limit=15))), warn=True)
 
 
 def test_auto_reset_gives_terminal_observation():
@@ -57,7 +57,7 @@ def test_auto_reset_gives_terminal_observation():
 
 
 def test_sequence_task_infos_per_env(sequence):
-    vec = SB3VecEnv(MazeSequenceEnv(sequence, 2, "sparse", time_limit=3))
+    vec = SB3VecEnv(MazeSequenceEnv(sequence, 2, "sparse", task=TaskParams(time_limit=3)))
     vec.reset()
     for _ in range(3):
         obs, rewards, dones, infos = vec.step(np.array([0, 1]))
@@ -75,7 +75,7 @@ def test_ppo_on_the_adapter_beats_a_random_policy(demos_dirs):
     longest = int(np.argmax(mazes.expert_length.to_numpy()))
     toy = MazeSequence.from_frames(*select_mazes(frames, mazes, [longest]), 8, 1, "the longest maze")
     exact = lambda obs: obs.reshape(len(obs), -1).astype(np.float32)  # noqa: E731
-    env = VecMonitor(SB3VecEnv(MazeSequenceEnv(toy, 8, "embedding", exact, tau=0.5, time_limit=3)))
+    env = VecMonitor(SB3VecEnv(MazeSequenceEnv(toy, 8, "embedding", exact, TaskParams(tau=0.5, time_limit=3))))
     policy = PolicyParams(channels=[8, 16], hidden=32, goal_features=16, net_arch=[32])
     model = make_ppo(env, AgentParams(n_envs=8, n_steps=64, n_minibatches=4, learning_rate=1e-3, policy=policy))
 

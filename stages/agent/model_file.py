@@ -71,12 +71,16 @@ RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf1
             "clip_range")  # fmt: skip
 
 
-def run_record(dataset: str, grid_size: int, reward: str, every: int, params: AgentParams, bf16: bool, goal_dim):
-    """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file."""
+def run_record(
+    dataset: str, grid_size: int, reward: str, every: int, params: AgentParams, bf16: bool, goal_dim,
+    observe_state: bool = False,
+):  # fmt: skip
+    """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file
+    (`observe_state`: the policy also sees φ(s); files from before it lack the key, meaning no)."""
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
         "policy": params.policy.model_dump(), "bf16": bf16, "goal_dim": goal_dim,
-        "learning_rate": params.learning_rate, "clip_range": params.clip_range,
+        "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": observe_state,
     }  # fmt: skip
 
 
@@ -86,6 +90,8 @@ def rebuilt_objects(run: dict) -> dict:
     obs = {"grid": spaces.Box(0, 255, (3, w, w), dtype=np.uint8)}  # channels first, as SB3 transposed it
     if run["goal_dim"] is not None:
         obs["goal"] = spaces.Box(-np.inf, np.inf, (run["goal_dim"],), dtype=np.float32)
+        if run.get("observe_state"):
+            obs["state"] = obs["goal"]
     agent = AgentParams(learning_rate=run["learning_rate"], clip_range=run["clip_range"])
     return {
         "policy_class": MultiInputActorCriticPolicy,

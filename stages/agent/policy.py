@@ -14,6 +14,8 @@ Shapes (B observations, W = grid size, d = embedding size):
       folded into the first conv's weights (the same functions)
     goal     float[B, d], the next checkpoint's φ (absent for sparse); goal_norm "unit": mean-centred and
              L2-normalised first, as the paper's embedding network outputs φ
+    state    float[B, d], the agent's own φ(s) (`task.observe_state`), normed as the goal and joined to
+             it: [goal, state] takes the goal's place below
     goal_input "concat": out = [grid features, ReLU(Linear(goal) → goal_features)]
     goal_input "gru" (the paper's "hidden state set to the next checkpoint embedding"):
              out = GRUCell(input = grid features, state = Linear(goal) → hidden): the goal gates the
@@ -130,7 +132,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU())
         self.goal_net = self.gru = None
         if has_goal:
-            d = observation_space["goal"].shape[0]
+            d = observation_space["goal"].shape[0] * (2 if "state" in observation_space.spaces else 1)
             if goal_input == "concat":
                 self.goal_net = nn.Sequential(nn.Linear(d, goal_features), nn.ReLU())
             else:
@@ -165,7 +167,8 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         features = self.fc(self.grid_features(obs["grid"]))
         if self.goal_net is None:
             return features
-        goal = unit_goal(obs["goal"]) if self.goal_norm == "unit" else obs["goal"]
+        norm = unit_goal if self.goal_norm == "unit" else (lambda x: x)
+        goal = norm(obs["goal"]) if "state" not in obs else torch.cat([norm(obs["goal"]), norm(obs["state"])], 1)
         if self.gru is None:
             return torch.cat([features, self.goal_net(goal)], dim=1)
         return self.gru(features, self.goal_net(goal))

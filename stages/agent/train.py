@@ -24,6 +24,7 @@ import math
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -35,35 +36,79 @@ from tqdm import tqdm
 from stages import paper
 from stages.agent.model_file import policy_kwargs, run_record, save_model, schedules
 from stages.agent.resume import discard_resume, load_resume, save_resume
+from stages.agent.rollout import heldout_ids, play, ppo_policy, run_figures, sequences_condition
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, pid_lock, write_json
 from stages.encoders.data import fingerprint
 from stages.encoders.train import cpu_has_bf16, resolve_device
 from stages.errors import InputError
-from stages.params import AgentParams, DatasetParams, TaskParams, load_params
+from stages.params import AgentParams, DatasetParams, PairsParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.plots import Series, line_panels
-from stages.records import read_mazes
+from stages.records import read_frames, read_mazes, split_ranges
 from stages.task import MazeSequence
 from stages.task.rewards import REWARDS, reward_encoder, task_env
 
 #: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
-#: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11).
+#: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11);
+#: heldout_solved, every `agent.heldout_every` rollouts and at the last, the share of held-out mazes the
+#: deterministic policy solves (`HeldoutCheck`).
 CURVE_COLUMNS = (
     "timesteps", "episodes", "mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return",
-    "steps_per_second",
+    "heldout_solved", "steps_per_second",
 )  # fmt: skip
 WINDOW = 16
+
+
+def training_mazes(task: TaskParams, pairs: PairsParams, mazes) -> int | None:
+    """How many of the video's first mazes the agent trains on: all (None) as the paper, from maze 0;
+    with `task.start: random`, the train split's alone, so that no held-out (test split) maze is
+    ever a start nor reached."""
+    if task.start == "first":
+        return None
+    if pairs.split != "maze":
+        raise ParamsError("task.start = 'random' needs pairs.split = 'maze': a test split of mazes to hold out")
+    frames = int((mazes.prefix_length + mazes.expert_length + 1).sum())  # the maze bounds are what counts
+    split = split_ranges(mazes.first_frame.to_numpy(), frames, pairs)
+    assert split["train"].maze_lo == 0 and split["train"].maze_hi <= split["test"].maze_lo
+    return split["train"].maze_hi
 
 
 def make_env(
     dataset: DatasetParams, reward: str, checkpoint_every: int, task: TaskParams, n_envs: int,
     demos_dir: Path, encoder_path: Path | None, truncation: str = "bootstrap",
+    pairs: PairsParams | None = None, gamma: float = 0.99,
 ) -> SB3VecEnv:  # fmt: skip
-    """The training task of one reward, as SB3 takes it; `truncation` as `agent.truncation`."""
+    """The training task of one reward, as SB3 takes it; `truncation` as `agent.truncation`, `gamma`
+    the agent's (for shaping), `pairs` the split that `task.start: random` trains within."""
     encoder = reward_encoder(dataset, reward, encoder_path)
-    sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every)
-    return SB3VecEnv(task_env(sequence, encoder, task, n_envs), bootstrap_truncation=truncation == "bootstrap")
+    keep = training_mazes(task, pairs or PairsParams(), read_mazes(Path(demos_dir) / "mazes.parquet"))
+    sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every, keep)
+    env = task_env(sequence, encoder, task, n_envs, gamma)
+    return SB3VecEnv(env, bootstrap_truncation=truncation == "bootstrap")
+
+
+class HeldoutCheck:
+    """The policy played deterministically on the first `count` test-split mazes, each a sequence of its
+    own paid at its own checkpoints (evaluate's `heldout` condition): the share it solves."""
+
+    def __init__(self, dataset, reward, checkpoint_every, task, pairs, demos_dir, encoder_path, count: int):
+        frames, mazes = read_frames(Path(demos_dir) / "frames.parquet"), read_mazes(Path(demos_dir) / "mazes.parquet")
+        try:
+            ids, _ = heldout_ids(mazes, len(frames), pairs, count, checkpoint_every)
+        except ParamsError as e:  # a dataset too small for a test split: no curve, the run goes on
+            print(f"no held-out curve: {e}")
+            ids = []
+        encoder = reward_encoder(dataset, reward, encoder_path)
+        self.condition = sequences_condition(
+            "heldout", frames, mazes, [[m] for m in ids], dataset, checkpoint_every, task, encoder, [-1],
+            where=str(demos_dir),
+        )  # fmt: skip
+
+    def __call__(self, model: PPO) -> float | None:
+        if not self.condition.envs:
+            return None
+        return run_figures(play(self.condition, ppo_policy(model, self.condition)))["solved_fraction"]
 
 
 def update_threads(params: AgentParams) -> int:
@@ -143,9 +188,11 @@ class TrainingLog(PhaseTimer):
     def __init__(
         self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1,
         returns: np.ndarray | None = None, recent: list[tuple[int, int, float, float]] = (),
+        heldout: Callable[[PPO], float | None] | None = None, heldout_every: int = 0,
     ):  # fmt: skip
         super().__init__(update_threads)
         self.rows, self.total, self.save_every, self.save = rows, total, save_every, save
+        self.heldout, self.heldout_every, self.heldout_seconds = heldout, heldout_every, 0.0
         self.recent: deque[tuple[int, int, float, float]] = deque(recent, maxlen=WINDOW)
         self.episodes = int(rows[-1]["episodes"]) if rows else 0
         self.progress = progress
@@ -182,6 +229,15 @@ class TrainingLog(PhaseTimer):
         self._mark, self._steps_at_mark = now, self.num_timesteps
         row = {"timesteps": self.num_timesteps, "episodes": self.episodes, "steps_per_second": round(rate, 1)}
         row.update(window_stats(list(self.recent)))
+        row["heldout_solved"] = None
+        due = (len(self.rows) + 1) % max(self.heldout_every, 1) == 0 or self.num_timesteps >= self.total
+        if self.heldout is not None and self.heldout_every and due:
+            t = time.perf_counter()
+            row["heldout_solved"] = self.heldout(self.model)
+            spent = time.perf_counter() - t  # kept out of the update's seconds and the next rate
+            self.heldout_seconds += spent
+            self._update_start += spent
+            self._mark += spent
         self.rows.append(row)
         if self._bar is not None:
             self._bar.update(self.num_timesteps - self._bar.n)
@@ -215,7 +271,7 @@ def window_stats(episodes: list[tuple[int, int, float, float]]) -> dict:
 def write_curves(path: Path, rows: list[dict]) -> None:
     """Curves as TSV, a DVC plot (x = timesteps); an empty cell where a figure is undefined."""
     cell = lambda v: "" if v is None else str(v)  # noqa: E731
-    lines = ["\t".join(CURVE_COLUMNS)] + ["\t".join(cell(r[c]) for c in CURVE_COLUMNS) for r in rows]
+    lines = ["\t".join(CURVE_COLUMNS)] + ["\t".join(cell(r.get(c)) for c in CURVE_COLUMNS) for r in rows]
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
 
@@ -236,13 +292,19 @@ def run_agent(
     model_path: Path,
     report_dir: Path,
     progress: bool = False,
+    pairs: PairsParams | None = None,
 ) -> dict:
-    """Train one agent; returns the metrics written to `report_dir/metrics.json`."""
+    """Train one agent; returns the metrics written to `report_dir/metrics.json`. `pairs`: the split
+    that `task.start: random` trains within (the default's when None)."""
+    pairs = pairs or PairsParams()
     t0 = time.perf_counter()
     model_path, report_dir = Path(model_path), Path(report_dir)
     threads = update_threads(params)
     torch.set_num_threads(threads)  # the checkpoints' embedding too
-    env = make_env(dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation)
+    env = make_env(
+        dataset, reward, checkpoint_every, task, params.n_envs, demos_dir, encoder_path, params.truncation, pairs,
+        params.gamma,
+    )  # fmt: skip
     mazes = read_mazes(Path(demos_dir) / "mazes.parquet")
     # One process at a time writes a run's resume files and model (a dvc process killed leaves its stage running).
     with pid_lock(model_path.with_name(".agent.lock")):
@@ -251,6 +313,7 @@ def run_agent(
             {
                 "dataset": dataset.model_dump(), "reward": reward, "checkpoint_every": checkpoint_every,
                 "task": task.model_dump(), "agent": params.model_dump(exclude={"datasets", "save_every"}),
+                "pairs_split": [pairs.split, pairs.fractions.model_dump()] if task.start == "random" else None,
                 "encoder": _file_digest(encoder_path if reward != "sparse" else None),
                 "demos": _file_digest(Path(demos_dir) / "frames.parquet"),
             }
@@ -273,7 +336,14 @@ def run_agent(
         goal = env.observation_space.spaces.get("goal")
         bf16 = model.policy.features_extractor.dtype == torch.bfloat16
         model.maze_run = run_record(
-            dataset_name, dataset.grid_size, reward, checkpoint_every, params, bf16, goal and goal.shape[0]
+            dataset_name,
+            dataset.grid_size,
+            reward,
+            checkpoint_every,
+            params,
+            bf16,
+            goal and goal.shape[0],
+            task.observe_state,
         )
         setup_seconds = time.perf_counter() - t0
 
@@ -290,9 +360,15 @@ def run_agent(
         def write_resume():
             save_resume(resume_dir, model, env.env, log, {"fingerprint": key, "rows": rows, "spent": elapsed()})
 
+        heldout = None
+        if params.heldout_every:
+            heldout = HeldoutCheck(
+                dataset, reward, checkpoint_every, task, pairs, demos_dir, encoder_path, params.heldout_mazes
+            )
         log = TrainingLog(
             rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
             returns=resumed.returns if resumed else None, recent=resumed.recent if resumed else (),
+            heldout=heldout, heldout_every=params.heldout_every,
         )  # fmt: skip
         if resumed is not None:
             resumed.restore_random_streams()  # last: building the model and env drew from them
@@ -307,6 +383,7 @@ def run_agent(
         title = f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}"
         curves_png(report_dir / "curves.png", rows, title)
         metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
+        metrics["task"] = task_figures(env.env)
         metrics["timing"] = {
             "train_seconds": round(spent["train_seconds"], 1),
             "setup_seconds": round(setup_seconds, 1),
@@ -314,6 +391,7 @@ def run_agent(
             "update_seconds": round(spent["update_seconds"], 3),
             "steps_per_second": round(model.num_timesteps / max(spent["train_seconds"], 1e-9), 1),
             "update_threads": threads,
+            "heldout_seconds": round(log.heldout_seconds, 1),
         }
         write_json(report_dir / "metrics.json", metrics)
         discard_resume(resume_dir)  # the run is complete; nothing to resume
@@ -343,6 +421,18 @@ def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetP
             "first_mazes": round(float(first.mean()), 3),
         },
         "paper": paper.AGENTS.get((dataset.grid_size, every, reward)),
+    }
+
+
+def task_figures(env) -> dict:
+    """What the task paid by in this run: τ as used, the embedding's step scale it may derive from,
+    and the mazes trained on (a MazeSequenceEnv)."""
+    embedding = env.encoder is not None
+    return {
+        "start": env.task.start,
+        "training_mazes": env.seq.num_mazes,
+        "tau": env.tau if embedding else None,
+        "step_distance": round(env.step_distance, 6) if embedding else None,
     }
 
 
@@ -380,6 +470,7 @@ def main(argv: list[str] | None = None) -> None:
         paths.agent_model(args.reward),
         paths.agent_reports(args.reward),
         progress=True,
+        pairs=params.pairs,
     )
     f, b = metrics["final"], metrics["best"]
     print(

@@ -102,11 +102,15 @@ class EmbeddingCache:
         self._grow(self.size)
         _insert(self.keys, self.rows, keys, rows)
 
-    def missing(self, keys: np.ndarray) -> np.ndarray:
-        """bool[N]: which of `keys` the cache lacks."""
+    def rows_of(self, keys: np.ndarray) -> np.ndarray:
+        """int64[N]: the row of `store` holding each key's embedding, EMPTY where the cache lacks it."""
         out = np.empty(len(keys), dtype=np.int64)
         _lookup(self.keys, self.rows, np.ascontiguousarray(keys, dtype=np.int64), out)
-        return out == EMPTY
+        return out
+
+    def missing(self, keys: np.ndarray) -> np.ndarray:
+        """bool[N]: which of `keys` the cache lacks."""
+        return self.rows_of(keys) == EMPTY
 
     def add(self, keys: np.ndarray, emb: np.ndarray) -> None:
         """Store known embeddings of states (the first one of a repeated key wins)."""

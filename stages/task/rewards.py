@@ -4,8 +4,8 @@
     vae      +1 at each checkpoint of the expert video reached in the VAE's embedding
     tdc      +1 at each checkpoint reached in the TDC's embedding (the paper's method)
 
-The rule itself (a state pays the next checkpoint when its embedding is within τ) is
-`sequence.pays`; the one-env reference beside its parity test is tests/task_reference.py.
+The rule itself (a state pays a checkpoint when its embedding is within τ) is `rule.py`'s kernels;
+its plain specification, which they are held to, is `reference.py`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from pathlib import Path
 
 from stages.encoders import Encoder, load_encoder
 from stages.params import DatasetParams, ParamsError, TaskParams
-from stages.task.sequence import MazeSequence, MazeSequenceEnv
+from stages.task.env import MazeSequenceEnv
+from stages.task.sequence import MazeSequence
 
 REWARDS = ("sparse", "vae", "tdc")
 
@@ -26,9 +27,8 @@ def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | Non
     return None if reward == "sparse" else load_encoder(encoder_path, "cpu", reward, dataset.grid_size)
 
 
-def task_env(sequence: MazeSequence, encoder: Encoder | None, task: TaskParams, n_envs: int) -> MazeSequenceEnv:
+def task_env(
+    sequence: MazeSequence, encoder: Encoder | None, task: TaskParams, n_envs: int, gamma: float = 0.99
+) -> MazeSequenceEnv:
     """The maze-sequence task paid by `encoder`'s checkpoints, or the sparse one where it is None."""
-    kind = "sparse" if encoder is None else "embedding"
-    return MazeSequenceEnv(
-        sequence, n_envs, kind, encoder, task.tau, task.time_limit, task.goal_reward, task.embed_batch
-    )
+    return MazeSequenceEnv(sequence, n_envs, "sparse" if encoder is None else "embedding", encoder, task, gamma)

@@ -75,8 +75,8 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 
 # ---------------------------------------------------------------- numba core
 #
-# Kernels hold the dynamics, each one loop over all mazes: `_step_mazes` moves
-# them, `_load_mazes` (from tables of start states) and `_load_layouts` (from
+# Kernels hold the dynamics, each one loop over all mazes: `step_mazes` moves
+# them, `load_mazes` (from tables of start states) and `_load_layouts` (from
 # drawn layouts) put mazes in their start state. The gymnasium env below calls
 # them from Python, the maze-sequence task from its own step kernel
 # (stages/task/sequence.py, once per step; `jit.depends_on` recompiles it when
@@ -96,7 +96,7 @@ TERMINATED, TRUNCATED = 0, 1
 
 
 @numba.njit(cache=True)
-def _step_mazes(grids, state, door_pos, actions, ended, max_steps, rewards, flags):
+def step_mazes(grids, state, door_pos, actions, ended, max_steps, rewards, flags):
     """Step every maze i with ended[i] False (the others are being reset and stand still).
 
     grids uint8[2, N, W, W, 3]: grids[CELLS] the grid encoding without the
@@ -161,7 +161,7 @@ def _step_mazes(grids, state, door_pos, actions, ended, max_steps, rewards, flag
 
 
 @numba.njit(cache=True)
-def _load_mazes(cells, obs, state, door_pos, envs, which, start_obs, start, doors):
+def load_mazes(cells, obs, state, door_pos, envs, which, start_obs, start, doors):
     """Put maze envs[j] in the start state of maze which[j] of the tables after them.
 
     start_obs uint8[K, W, W, 3]: each maze's start state, agent drawn in; start int64[K, ≥ 4]: the
@@ -234,7 +234,7 @@ class MazeBatch:
     """The state of N mazes as arrays; the kernels above move and load them.
 
     Shared by the gymnasium vector env below and the maze-sequence task, which
-    differ only in where the next maze comes from; both step it with `_step_mazes`.
+    differ only in where the next maze comes from; both step it with `step_mazes`.
     """
 
     def __init__(self, num_envs: int, size: int, max_steps: int):
@@ -252,8 +252,8 @@ class MazeBatch:
         self.door_pos = np.zeros((n, MAX_DOORS, 2), dtype=np.int64)
 
     def load(self, envs: np.ndarray, which: np.ndarray, start_obs, start, doors) -> None:
-        """Put mazes envs in the start states which of the tables (see `_load_mazes`)."""
-        _load_mazes(self.cells, self.obs, self.state, self.door_pos, envs, which, start_obs, start, doors)
+        """Put mazes envs in the start states which of the tables (see `load_mazes`)."""
+        load_mazes(self.cells, self.obs, self.state, self.door_pos, envs, which, start_obs, start, doors)
 
     def load_layouts(self, envs: np.ndarray, rooms, doors, colors, pose) -> None:
         """Put mazes envs in the start states of the layouts in their rows of the tables (`_load_layouts`)."""
@@ -271,7 +271,7 @@ class MazeBatch:
 def as_actions(actions, num_envs: int) -> np.ndarray:
     """int64[N] actions (no copy when they already are), or ValueError on a wrong shape or dtype.
 
-    Their range is checked inside the step kernel (`_step_mazes`).
+    Their range is checked inside the step kernel (`step_mazes`).
     """
     if type(actions) is np.ndarray and actions.dtype == np.int64 and actions.shape == (num_envs,):
         return actions
@@ -429,7 +429,7 @@ class BatchedRoomsMazeEnv(VectorEnv):
         # Fresh arrays each step, as SyncVectorEnv returns; terminated and truncated are rows of one.
         rewards, flags = np.empty(self.num_envs), np.empty((2, self.num_envs), dtype=np.bool_)
         # The envs just reset (_ended) stand still; _ended then marks those that end now.
-        bad, self._num_ended = _step_mazes(
+        bad, self._num_ended = step_mazes(
             b.grids, b.state, b.door_pos, actions, self._ended, b.max_steps, rewards, flags
         )
         if bad >= 0:

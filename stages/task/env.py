@@ -1,0 +1,357 @@
+"""The maze-sequence task as a gymnasium VectorEnv: the paper's "one long video", played by the agent.
+
+An episode begins at maze 0 of the sequence (`task.start: first`, the paper) or at a maze drawn
+per episode (`random`); reaching a maze's goal loads the next maze, in video order; the episode
+ends (terminated) after the last maze's goal.
+
+Rewards (`reward=`):
+    sparse     +1 per maze goal reached, nothing else (the paper's pure-RL baseline)
+    embedding  +1 when ‖φ(s) − φ(checkpoint)‖₂ < τ for a state s the agent visits and one of the next
+               `task.window` checkpoints (1: the next one, the paper's rule); the pointer then moves
+               past it, so no checkpoint pays twice. Plus `goal_reward` per maze goal, and with
+               `task.shaping` > 0 the potential-based term shaping·(γΦ(s′) − Φ(s)), Φ(s) = −‖φ(s) −
+               φ(next checkpoint)‖ (Ng et al. 1999: the optimal policy stays the same).
+    φ is the encoder's embedding, or with `task.embedding_norm: unit` the embedding mean-centred
+    (on the checkpoints' mean) and L2-normalised; `task.tau_fraction` sets τ from the encoder's own
+    median distance between consecutive frames (`MazeSequenceEnv.step_distance`).
+
+States the agent visits: the state after each action and, on a goal, the next maze's start state
+too (in the video the goal frame is followed by the next maze's first frame, and either may be a
+checkpoint); the agent's observation after a goal is that start state. So the expert's own actions
+visit every frame of the video and collect every checkpoint. Checkpoints of a maze the agent has
+left can never be reached again: on entering maze m the pointer skips to m's first checkpoint.
+
+Time limit: the episode ends (truncated) when `time_limit` steps pass with no progress: no
+checkpoint paid and no goal reached (for sparse: no goal reached).
+
+Observation: Dict(grid = uint8[W, W, 3] minigrid full-grid encoding, goal = float32[d] the next
+checkpoint's φ, zeros once none is left; with `task.observe_state` also state = float32[d], the
+agent's own φ(s)); `sparse` has `grid` only. φ runs once per distinct state (`cache.py`), in few
+calls: the first time an agent enters a maze, every state of its start room is encoded at once
+(`sequence.start_room_states`, in batches of `TABLE_BATCH`); later a new state is encoded with its
+three turned twins. An encoder call has a fixed cost several times that of a frame, and a learning
+agent starts near random, visiting most of its start room in its first few hundred steps (README,
+Speed). The step itself is `rule.step`, one numba call.
+
+info (gymnasium vector style, a `_key` mask beside each key):
+    every step   maze (index in the sequence), checkpoint (last checkpoint paid, −1 none),
+                 maze_steps (steps in the current maze)
+    episode end  mazes_solved, max_checkpoint, mean_steps_per_maze (over solved mazes; NaN if none)
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from stages.params import TaskParams
+from stages.task import rule
+from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, state_keys
+from stages.task.rule import (
+    EPISODES,
+    IDLE,
+    INFO_CHECKPOINT,
+    INFO_MAZE,
+    INFO_MAZE_STEPS,
+    LAST_PAID,
+    MAX_CHECKPOINT,
+    MAZE,
+    MAZES_SOLVED,
+    MEAN_STEPS,
+    NO_TRUNCATION,
+    OUT_ENDED,
+    OUT_TERMINATED,
+    OUT_TRUNCATED,
+    POINTER,
+    RESTART,
+    REWARD,
+    SOLVED,
+    SOLVED_STEPS,
+    Rule,
+)  # fmt: skip
+from stages.task.sequence import MazeSequence, start_room_states
+from stages.world.batched import (
+    AGENT_DIR,
+    AGENT_X,
+    AGENT_Y,
+    NUM_ACTIONS,
+    OPEN_DOORS,
+    MazeBatch,
+    as_actions,
+    unknown_action,
+)
+
+REWARDS = ("sparse", "embedding")
+#: Frames per encoder call when a start room is tabulated: from about this many on a frame costs
+#: the least; far larger batches outgrow the CPU caches (README, Speed).
+TABLE_BATCH = 64
+
+
+def unit_rows(emb: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Rows of `emb` less `centre`, L2-normalised (a row equal to the centre stays zero)."""
+    x = (emb - centre).astype(np.float32)
+    norm = np.sqrt((x * x).sum(axis=1, keepdims=True))
+    return x / np.where(norm > 0, norm, 1)
+
+
+class MazeSequenceEnv(VectorEnv):
+    """`num_envs` agents, each playing the sequence; gymnasium VectorEnv, NEXT_STEP autoreset.
+
+    The one random choice is where an episode begins under `task.start: random`: a hash of
+    (`reset(seed=)`, env, episode count), `rule.start_maze`, so a run's draws follow from its seed.
+    `gamma` is the agent's discount, for the shaping term.
+    """
+
+    def __init__(
+        self,
+        sequence: MazeSequence,
+        num_envs: int = 1,
+        reward: str = "embedding",
+        encoder: Encoder | None = None,
+        task: TaskParams | None = None,
+        gamma: float = 0.99,
+    ):
+        task = TaskParams() if task is None else task
+        if reward not in REWARDS:
+            raise ValueError(f"reward = {reward!r}: must be one of {list(REWARDS)}")
+        if reward == "embedding" and encoder is None:
+            raise ValueError("reward = 'embedding' needs an encoder (frames uint8[N, W, W, 3] -> float32[N, d])")
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs = {num_envs!r}: must be a positive integer")
+        if reward == "sparse" and (task.shaping > 0 or task.observe_state):
+            raise ValueError("task.shaping and task.observe_state need embeddings: not with the sparse reward")
+        self.seq, self.reward_kind, self._embedding, self.task = sequence, reward, reward == "embedding", task
+        self.gamma = float(gamma)
+        n, w = num_envs, sequence.size
+        self.num_envs = n
+        self.metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+        self.batch = MazeBatch(n, w, NO_TRUNCATION)
+
+        self.tau = task.tau
+        grid = spaces.Box(0, 255, (w, w, 3), dtype=np.uint8)
+        if self._embedding:
+            checkpoint_emb = self._embed_checkpoints(encoder, task.embed_batch)
+            if task.embedding_norm == "unit":
+                centre = checkpoint_emb.mean(axis=0)
+                checkpoint_emb = unit_rows(checkpoint_emb, centre)
+                encoder = (lambda raw: lambda frames: unit_rows(check_embeddings(raw(frames), len(frames),
+                           "frames"), centre))(encoder)  # fmt: skip
+            self.encoder, self.dim = encoder, checkpoint_emb.shape[1]
+            if task.tau_fraction is not None:
+                if not np.isfinite(self.step_distance):
+                    raise ValueError("task.tau_fraction: the sequence has no consecutive frames to set tau from")
+                self.tau = task.tau_fraction * self.step_distance
+            # One extra row of zeros: the "goal" once every checkpoint is behind.
+            self.checkpoint_emb = np.vstack([checkpoint_emb, np.zeros((1, self.dim), np.float32)])
+            # The cache starts with the checkpoints' own states, so that the agent
+            # standing in a checkpoint's state gets bit for bit the checkpoint's
+            # embedding: an encoder run on another batch may differ in the last
+            # float bits (BLAS blocking), more than the paper's tau = 1e-6.
+            self.cache = EmbeddingCache(encoder, self.dim)
+            self.cache.add(sequence.checkpoint_key, checkpoint_emb)
+            embedding_space = spaces.Box(-np.inf, np.inf, (self.dim,), dtype=np.float32)
+            observed = {"grid": grid, "goal": embedding_space}
+            if task.observe_state:
+                observed["state"] = embedding_space
+            self.single_observation_space = spaces.Dict(observed)
+        else:
+            self.encoder, self.single_observation_space = None, spaces.Dict({"grid": grid})
+            # The kernels take arrays of the right types either way.
+            self.checkpoint_emb = np.zeros((1, 1), np.float32)
+            self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
+        self.single_action_space = spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+
+        #: Per env, the columns of `rule.MAZE` … `rule.EPISODES`; the attributes below are views.
+        self.episode = np.zeros((n, EPISODES + 1), dtype=np.int64)
+        self.maze, self.pointer, self.last_paid = (self.episode[:, c] for c in (MAZE, POINTER, LAST_PAID))
+        self.idle, self.solved, self.solved_steps = (self.episode[:, c] for c in (IDLE, SOLVED, SOLVED_STEPS))
+        self._flags = np.zeros((3, n), dtype=np.bool_)  # rows GOAL, MINIGRID_TRUNCATED, RESTART
+        self._autoreset = self._flags[RESTART]
+        self._num_ended = 0  # episodes that ended on the last step
+        self._potential = np.zeros(n)  # shaping's Φ of each env's current state
+        self._all = np.ones(n, dtype=np.bool_)
+        self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
+        # Each maze's start state as `MazeBatch.load` takes it (x, y, direction, number of doors), and
+        # as the cache keys it (column rule.START_KEY).
+        k = sequence.num_mazes
+        start_key = state_keys(np.arange(k), np.zeros(k, np.int64), sequence.start_pos, sequence.start_dir, w)
+        self._start = np.column_stack([sequence.start_pos, sequence.start_dir, sequence.num_doors, start_key])
+        # Per-step scratch of the kernels.
+        self._visits = np.empty((n, 3), dtype=np.int64)
+        self._miss_keys = np.empty(5 * n, dtype=np.int64)
+        self._miss_frames = np.empty((5 * n, w, w, 3), dtype=np.uint8)
+        self._loads = np.empty((2, n), dtype=np.int64)  # envs to load, their mazes
+        self._no_goal = np.empty((n, 1), np.float32)
+        # Start rooms encoded (`_tabulate`); for sparse there is nothing to encode.
+        self._tabulated = np.full(sequence.num_mazes, not self._embedding, dtype=np.bool_)
+        self._grid_shape, self._goal_shape = (n, w, w, 3), (n, self.checkpoint_emb.shape[1])  # the step's outputs
+        self._set_rule(seed=0)
+
+    def _set_rule(self, seed: int) -> None:
+        """The kernels' `Rule` (its seed: of the start draws) and `rule.step`'s arguments after the
+        per-step ones: arrays updated in place, tables, the rule."""
+        t, s, b = self.task, self.seq, self.batch
+        goal_pay = 1.0 if self.reward_kind == "sparse" else t.goal_reward
+        self._rule = Rule(
+            self.tau * self.tau, t.window, t.time_limit, goal_pay, self._embedding, t.start == "random", seed
+        )
+        self._kernel_args = (
+            b.grids, b.state, b.door_pos, self.episode, self._flags, self._visits, self._miss_keys, self._miss_frames,
+            self._loads, self._tabulated, self._start, s.start_obs, s.door_pos, s.first_checkpoint,
+            self.checkpoint_emb, self._rule,
+        )  # fmt: skip
+
+    def _embed_checkpoints(self, encoder: Encoder, embed_batch: int) -> np.ndarray:
+        obs = self.seq.checkpoint_obs
+        if len(obs) == 0:
+            raise ValueError("the video is shorter than checkpoint_every: no checkpoint to reward")
+        parts = [check_embeddings(encoder(obs[:1]), 1, "a checkpoint frame")]
+        dim = parts[0].shape[1]
+        for s in range(1, len(obs), embed_batch):
+            chunk = obs[s : s + embed_batch]
+            parts.append(check_embeddings(encoder(chunk), len(chunk), "checkpoint frames", dim))
+        return np.concatenate(parts)
+
+    @cached_property
+    def step_distance(self) -> float:
+        """The median ‖φ(frame) − φ(next frame)‖ over the sequence's consecutive-frame sample: the
+        embedding's own scale, what `task.tau_fraction` is a fraction of (NaN without a sample)."""
+        pairs = self.seq.consecutive_obs
+        if self.encoder is None or len(pairs) == 0:
+            return float("nan")
+        frames = pairs.reshape(-1, *pairs.shape[2:])
+        emb = check_embeddings(self.encoder(frames), len(frames), "consecutive frames", self.dim)
+        return float(np.median(np.linalg.norm(emb[0::2] - emb[1::2], axis=1)))
+
+    # ------------------------------------------------------------ state
+
+    def _tabulate(self, mazes: np.ndarray) -> None:
+        """Encode the start rooms of the mazes not tabulated yet (`start_room_states`), in a few calls."""
+        todo = mazes[~self._tabulated[mazes]]
+        for m in np.unique(todo).tolist():
+            self._tabulated[m] = True
+            keys, frames = start_room_states(self.seq, m)
+            new = self.cache.missing(keys)
+            keys, frames = keys[new], frames[new]
+            for s in range(0, len(keys), TABLE_BATCH):
+                self.cache.insert_new(keys[s : s + TABLE_BATCH], frames[s : s + TABLE_BATCH])
+
+    def state_embeddings(self) -> np.ndarray:
+        """float32[n, d]: φ of each env's current state, from the cache (which holds every state shown)."""
+        s = self.batch.state
+        pos = np.stack([s[:, AGENT_X], s[:, AGENT_Y]], axis=1)
+        rows = self.cache.rows_of(state_keys(self.maze, s[:, OPEN_DOORS], pos, s[:, AGENT_DIR], self.seq.size))
+        assert (rows != EMPTY).all(), "a state shown to the agent is missing from the embedding cache"
+        return self.cache.store[rows]
+
+    def _potentials(self, phi: np.ndarray) -> np.ndarray:
+        """Shaping's Φ = −‖φ(s) − φ(next checkpoint)‖ per env (0 once no checkpoint is left)."""
+        left = self.pointer < self.seq.num_checkpoints
+        d = phi.astype(np.float64) - self.checkpoint_emb[self.pointer]
+        return np.where(left, -np.sqrt((d * d).sum(axis=1)), 0.0)
+
+    def _infos(self, counts: np.ndarray | None = None, scores=None, endings=None) -> dict[str, Any]:
+        """The step's info dict from `rule.settle`'s outputs (None: after a reset, from the state)."""
+        every = self._all
+        if counts is None:
+            maze, checkpoint, steps = self.maze.copy(), self.last_paid.copy(), self.batch.step_count.copy()
+        else:
+            maze, checkpoint, steps = counts[INFO_MAZE], counts[INFO_CHECKPOINT], counts[INFO_MAZE_STEPS]
+        info = {"maze": maze, "_maze": every, "checkpoint": checkpoint, "_checkpoint": every}
+        info["maze_steps"], info["_maze_steps"] = steps, every
+        if endings is not None and self._num_ended:
+            done = endings[OUT_ENDED]
+            info["mazes_solved"], info["_mazes_solved"] = counts[MAZES_SOLVED], done
+            info["max_checkpoint"], info["_max_checkpoint"] = counts[MAX_CHECKPOINT], done
+            info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = scores[MEAN_STEPS], done
+        return info
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every env's place in its episode (mazes, agents, doors, pointers, counters), copied: with
+        `set_state`, a resumed run steps on as the run it continues (the embedding cache only saves time)."""
+        b = self.batch
+        return {"grids": b.grids.copy(), "state": b.state.copy(), "door_pos": b.door_pos.copy(),
+                "episode": self.episode.copy(), "flags": self._flags.copy(), "potential": self._potential.copy(),
+                "num_ended": np.array(self._num_ended), "seed": np.array(self._rule.seed)}  # fmt: skip
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        b = self.batch
+        arrays = {"grids": b.grids, "state": b.state, "door_pos": b.door_pos, "episode": self.episode,
+                  "flags": self._flags, "potential": self._potential}  # fmt: skip
+        for key, target in arrays.items():
+            if key not in state or state[key].shape != target.shape:
+                got = state[key].shape if key in state else "missing"
+                raise ValueError(f"env state {key!r}: shape {got}, expected {target.shape}")
+            target[...] = state[key]  # in place: the kernels hold these arrays
+        self._num_ended = int(state["num_ended"])
+        self._set_rule(int(state["seed"]))
+
+    # ------------------------------------------------------------ gymnasium API
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Begin a new episode in every env (or those of options["reset_mask"]); `seed` (an int, or
+        SB3's list of one per env: its first) seeds the start draws from here on."""
+        mask = self._all
+        if options is not None and "reset_mask" in options:
+            mask = options["reset_mask"]
+            if not isinstance(mask, np.ndarray) or mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+                raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
+        if isinstance(seed, list):
+            seed = seed[0]
+        if seed is not None:
+            self._set_rule(int(seed))
+        envs = np.flatnonzero(mask)
+        mazes = rule.begin_episodes(self.episode, envs, self._rule, self.seq.first_checkpoint)
+        self.batch.load(envs, mazes, self.seq.start_obs, self._start, self.seq.door_pos)
+        self._tabulate(mazes)
+        self._autoreset[envs] = False
+        self._num_ended = int(self._autoreset.sum())
+        obs = {"grid": self.batch.obs.copy()}
+        if self._embedding:
+            obs["goal"] = self.checkpoint_emb[self.pointer]
+            if self.task.observe_state or self.task.shaping > 0:
+                phi = self.state_embeddings()
+                self._potential[envs] = self._potentials(phi)[envs]
+                if self.task.observe_state:
+                    obs["state"] = phi
+        return obs, self._infos()
+
+    def step(self, actions):
+        actions = as_actions(actions, self.num_envs)
+        n, c, embedding = self.num_envs, self.cache, self._embedding
+        restarted = self._autoreset.copy() if self.task.shaping > 0 else None
+        # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
+        scores, counts, endings = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
+        grid = np.empty(self._grid_shape, np.uint8)
+        goal = np.empty(self._goal_shape, np.float32) if embedding else self._no_goal
+        bad, misses, loads, fresh, self._num_ended = rule.step(
+            actions, c.keys, c.rows, c.store, scores, counts, endings, goal, grid, *self._kernel_args
+        )
+        if bad >= 0:
+            raise unknown_action(actions, bad)
+        if misses:  # one encoder call per step at most, only for states never seen (and their twins)
+            c.insert_new(self._miss_keys[:misses].copy(), self._miss_frames[:misses])  # may grow c's arrays
+            loads, fresh, self._num_ended = rule.finish(
+                c.keys, c.rows, c.store, scores, counts, endings, goal, grid, *self._kernel_args
+            )
+        if fresh:
+            self._tabulate(self._loads[1, :loads])
+        obs = {"grid": grid, "goal": goal} if embedding else {"grid": grid}
+        if embedding and (self.task.observe_state or self.task.shaping > 0):
+            phi = self.state_embeddings()
+            if self.task.shaping > 0:
+                potential = np.where(endings[OUT_TERMINATED], 0.0, self._potentials(phi))
+                shaped = self.task.shaping * (self.gamma * potential - self._potential)
+                scores[REWARD] += np.where(restarted, 0.0, shaped)  # a restart step pays nothing
+                self._potential[:] = potential
+            if self.task.observe_state:
+                obs["state"] = phi
+        infos = self._infos(counts, scores, endings)
+        return obs, scores[REWARD], endings[OUT_TERMINATED], endings[OUT_TRUNCATED], infos
