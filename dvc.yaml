@@ -71,6 +71,7 @@ stages:
         - stages/encoders/augment.py
         - stages/encoders/networks.py
         - stages/encoders/train.py
+        - stages/runtime.py
         - stages/encoders/data.py
         - stages/encoders/files.py
         - stages/encoders/report.py
@@ -108,6 +109,7 @@ stages:
         - stages/vae.py
         - stages/encoders/networks.py
         - stages/encoders/train.py
+        - stages/runtime.py
         - stages/encoders/data.py
         - stages/encoders/files.py
         - stages/encoders/report.py
@@ -156,6 +158,7 @@ stages:
         - stages/encoders/__init__.py
         - stages/encoders/data.py
         - stages/encoders/train.py
+        - stages/runtime.py
         - stages/errors.py
         - stages/expert/__init__.py
         - stages/params.py
@@ -201,6 +204,7 @@ stages:
       - stages/encoders/__init__.py
       - stages/encoders/data.py
       - stages/encoders/train.py
+      - stages/runtime.py
       - stages/errors.py
       - stages/jit.py
       - stages/params.py
@@ -250,6 +254,7 @@ stages:
         - stages/encoders/__init__.py
         - stages/encoders/data.py
         - stages/encoders/train.py
+        - stages/runtime.py
         - stages/errors.py
         - stages/jit.py
         - stages/params.py
@@ -297,6 +302,7 @@ stages:
       - stages/encoders/__init__.py
       - stages/encoders/data.py
       - stages/encoders/train.py
+      - stages/runtime.py
       - stages/errors.py
       - stages/jit.py
       - stages/params.py
@@ -339,6 +345,7 @@ stages:
         - stages/encoders/__init__.py
         - stages/encoders/data.py
         - stages/encoders/train.py
+        - stages/runtime.py
         - stages/errors.py
         - stages/jit.py
         - stages/params.py

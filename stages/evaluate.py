@@ -101,6 +101,24 @@ def condition_metrics(episodes: list[Episode], sparse: bool) -> dict:
     return out
 
 
+def heldout_by_length(episodes: list[Episode], conditions: list[Condition]) -> dict:
+    """The deterministic held-out run maze by maze, sorted by the expert's actions (where does the agent
+    fail?), and summed up by quartile of that length."""
+    cond = next(c for c in conditions if c.name == "heldout")
+    mazes = [
+        {"maze": int(cond.mazes[e.env].source_maze.iloc[0]), "expert_actions": int(e.expert_length[0]),
+         "solved": e.solved > 0, "steps": e.maze_steps[0] if e.solved else None}
+        for e in episodes if e.seed < 0
+    ]  # fmt: skip
+    mazes.sort(key=lambda m: (m["expert_actions"], m["maze"]))
+    quartiles = []
+    for part in np.array_split(np.arange(len(mazes)), min(4, len(mazes))) if mazes else []:
+        group = [mazes[i] for i in part]
+        quartiles.append({"expert_actions": [group[0]["expert_actions"], group[-1]["expert_actions"]],
+                          "mazes": len(group), "solved": sum(m["solved"] for m in group)})  # fmt: skip
+    return {"by_quartile": quartiles, "mazes": mazes}
+
+
 def heading_cells(cond: Condition, e: int, checkpoint: np.ndarray, maze_rows: np.ndarray) -> np.ndarray:
     """int64[n, 2]: the cell (x, y) of the checkpoint each frame heads to, (−1, −1) where it lies in
     another maze (or there is none)."""
@@ -216,6 +234,7 @@ def run_evaluate(
         "checkpoint_every": checkpoint_every,
         "model_timesteps": int(model.num_timesteps),
         **{name: condition_metrics(eps, reward == "sparse") for name, eps in episodes.items()},
+        "heldout_by_length": heldout_by_length(episodes["heldout"], conditions),
         "heldout_seen_by_encoders": seen,
         "paper": paper.AGENTS.get((dataset.grid_size, checkpoint_every, reward)),
         "frames": frames,

@@ -3,7 +3,7 @@ weights fallback), scratch files in a temporary folder."""
 
 import yaml
 
-from stages.agent.bench import bench_ppo
+from stages.bench.ppo import bench_ppo
 from stages.demos import run_demos
 from stages.params import DatasetParams, DemosParams
 

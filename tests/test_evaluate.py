@@ -63,6 +63,11 @@ def test_a_tiny_agent_writes_every_metric_and_its_files(world, tmp_path, reward)
     assert json.loads((out / "rep/metrics.json").read_text()) == m
     assert m["heldout_seen_by_encoders"] is False and m["frames"] > 0
     assert [m[c]["mazes"] for c in CONDITIONS] == [6, 3, 3]
+    by_length = m["heldout_by_length"]
+    lengths = [x["expert_actions"] for x in by_length["mazes"]]
+    assert len(lengths) == 3 and lengths == sorted(lengths)
+    assert sum(q["solved"] for q in by_length["by_quartile"]) == m["heldout"]["deterministic"]["mazes_solved"]
+    assert sum(q["mazes"] for q in by_length["by_quartile"]) == 3
     for c in CONDITIONS:
         assert set(m[c]["deterministic"]) == set(FIGURES)
         assert m[c]["sampled"]["seeds"] == 2 and set(m[c]["sampled"]) == {"seeds", *FIGURES}

@@ -39,13 +39,12 @@ from stages.agent.resume import discard_resume, load_resume, save_resume
 from stages.agent.rollout import heldout_ids, play, ppo_policy, run_figures, sequences_condition
 from stages.agent.vec_env import SB3VecEnv
 from stages.atomic import atomic_path, pid_lock, write_json
-from stages.encoders.data import fingerprint
-from stages.encoders.train import cpu_has_bf16, resolve_device
 from stages.errors import InputError
 from stages.params import AgentParams, DatasetParams, PairsParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.plots import Series, line_panels
 from stages.records import read_frames, read_mazes, split_ranges
+from stages.runtime import cpu_has_bf16, fingerprint, resolve_device
 from stages.task import MazeSequence
 from stages.task.rewards import REWARDS, reward_encoder, task_env
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,9 +67,3 @@ def load_encoder_data(
             raise BadFileError(f"{pairs_dir / s}: the split holds no pairs")
         pairs[s] = split
     return EncoderData(frames, pairs)
-
-
-def fingerprint(*parts) -> str:
-    """A short hash of JSON-able parts (params, network config, data digest)."""
-    text = json.dumps(parts, sort_keys=True, default=str)
-    return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()

@@ -29,8 +29,8 @@ import torch
 
 from stages.atomic import atomic_path
 from stages.encoders.networks import CHANNEL_NAMES, VOCAB, Conv3x3, NetConfig, build_network
-from stages.encoders.train import resolve_device
 from stages.errors import InputError
+from stages.runtime import resolve_device
 
 FORMAT, VERSION = "tdc-maze-encoder", 2
 

@@ -25,24 +25,10 @@ import torch
 from tqdm import tqdm
 
 from stages.atomic import atomic_path
-from stages.encoders.data import fingerprint
 from stages.params import EncoderParams
+from stages.runtime import cpu_has_bf16, fingerprint, resolve_device
 
 # ---------------------------------------------------------------- runtime
-
-
-def cpu_has_bf16() -> bool:
-    """Does this CPU have native bf16 arithmetic (AVX512-BF16 or AMX)?
-
-    oneDNN runs bf16 on any AVX-512 CPU, but without these units it emulates it
-    and is slower than fp32; so ask the CPU, not only torch.
-    """
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    native = " avx512_bf16" in flags or " amx_bf16" in flags
-    return native and torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 
 @dataclass(frozen=True)
@@ -71,14 +57,6 @@ class Runtime:
             "channels_last": self.channels_last,
             "threads": torch.get_num_threads() if self.device.type == "cpu" else None,
         }
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("device = cuda, but torch sees no CUDA device (use device: auto)")
-    return torch.device(name)
 
 
 #: Grids below this side train on one CPU thread when `threads` is 0 (auto).

@@ -79,7 +79,7 @@ LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 # them, `load_mazes` (from tables of start states) and `_load_layouts` (from
 # drawn layouts) put mazes in their start state. The gymnasium env below calls
 # them from Python, the maze-sequence task from its own step kernel
-# (stages/task/sequence.py, once per step; `jit.depends_on` recompiles it when
+# (stages/task/rule.py, once per step; `jit.depends_on` recompiles it when
 # this file changes). Inside them, the work per maze is written out rather than
 # put in helpers taking arrays: numba passes every array of a call with a
 # reference count update, which per maze and step would cost more than the step itself.

@@ -1,23 +1,7 @@
-"""Benchmarks: `python -m stages.bench <name> [--repeats N]`.
-
-Each benchmark prints its figures and the median over repeats (this machine
-is noisy). Long runs belong here, not in the test suite.
-
-    demos   mazes per second of the demos stage (plan + minigrid replay), per grid size
-    pairs   seconds to sample, label (oracle) and write 700k pairs of a 16×16 ×10 000 video
-    env     steps/s: minigrid (sync, 64 envs) vs the batched env (64, 1024 envs), and the
-            maze-sequence task with the embedding reward (64 envs) over a PPO run's 6 M steps
-            from a fresh env (encoder calls included; a small conv encoder, then the TDC
-            network), on 16×16 mazes
-    encoder training pairs/s of the TDC, 8×8 and 16×16: plain fp32 eager loop vs the stage's
-            runtime (bf16 autocast, channels-last, ...), same network, same run
-    ppo     PPO env steps/s end to end (rollouts and updates), 16×16, 16 envs: SB3 on minigrid with
-            the paper code's policy net vs the agent stage (sequence task, tdc reward, our net)
-"""
+"""Benchmarks of the world and the task: demos, pairs, the env (`python -m stages.bench demos|pairs|env`)."""
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 from functools import partial
@@ -26,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 import stages  # noqa: F401
-from stages.errors import run_cli
 
 
 def bench_demos(repeats: int, mazes: int, workers: int) -> None:
@@ -215,51 +198,3 @@ def bench_env(repeats: int, dataset_name: str = "maze16_1k") -> None:
     )
     for e, counts in encoded.items():
         print(f"  states encoded per run with the {e} (in the first {chunk} steps, in all): {counts}")
-
-
-def bench_encoder(repeats: int, steps: int, accuracy_steps: int, threads: int) -> None:
-    import os
-
-    # Before torch loads OpenMP, as the tdc/vae stages' dvc.yaml commands do: waiting threads
-    # spin instead of sleeping, which the many small ops of a training step reward
-    # (16×16: ~10 % more pairs/s than PASSIVE or the default, measured).
-    os.environ.setdefault("OMP_WAIT_POLICY", "ACTIVE")
-    from stages.encoders.bench import bench_encoder as run
-
-    run(repeats, steps, accuracy_steps, threads)
-
-
-def bench_ppo(repeats: int, params_path: str = "params.yaml") -> None:
-    from stages.agent.bench import bench_ppo as run
-
-    run(repeats, params_path=params_path)
-
-
-BENCHMARKS = {"demos": bench_demos, "pairs": bench_pairs, "env": bench_env, "encoder": bench_encoder, "ppo": bench_ppo}
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("name", choices=sorted(BENCHMARKS))
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--mazes", type=int, default=1000, help="demos: mazes per run")
-    parser.add_argument("--workers", type=int, default=2, help="demos: processes")
-    parser.add_argument("--steps", type=int, default=20, help="encoder: training steps (batch 128) per repeat")
-    parser.add_argument("--accuracy-steps", type=int, default=0, help="encoder: then train both N steps, compare")
-    parser.add_argument("--threads", type=int, default=0, help="encoder: torch threads (0: one per core)")
-    parser.add_argument("--params", default="params.yaml", help="ppo: the params file whose agent is measured")
-    args = parser.parse_args(argv)
-    if args.name == "demos":
-        bench_demos(args.repeats, args.mazes, args.workers)
-    elif args.name == "pairs":
-        bench_pairs(args.repeats)
-    elif args.name == "env":
-        bench_env(args.repeats)
-    elif args.name == "encoder":
-        bench_encoder(args.repeats, args.steps, args.accuracy_steps, args.threads)
-    elif args.name == "ppo":
-        bench_ppo(args.repeats, args.params)
-
-
-if __name__ == "__main__":
-    run_cli(main)

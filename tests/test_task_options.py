@@ -1,0 +1,142 @@
+"""The task's options beyond the paper's rule (issue 23): random starts within the train split, the
+soft-order window, τ from the embedding's step scale, unit embeddings, potential-based shaping, the
+agent's own φ(s) in the observation, and the held-out curve the agent stage logs."""
+
+import numpy as np
+import pytest
+from tiny import write_encoder
+
+from stages.agent.train import HeldoutCheck, make_env, run_agent, training_mazes
+from stages.params import AgentParams, PairsParams, ParamsError, PolicyParams, TaskParams
+from stages.records import read_mazes, split_ranges
+from stages.task import MazeSequence, MazeSequenceEnv
+from stages.task.rule import matched, start_maze
+
+#: A split of the tiny 8×8 demos' 6 mazes that leaves test mazes: 3 train, 1 val, 2 test.
+PAIRS = PairsParams(fractions={"train": 0.5, "val": 0.2, "test": 0.3})
+TINY = AgentParams(
+    datasets=["tiny8"], total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1, save_every=1,
+    heldout_every=1, heldout_mazes=2, policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
+)  # fmt: skip
+
+
+def exact(frames):
+    return frames.reshape(len(frames), -1).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def tiny8(demos_dirs, tmp_path_factory):
+    ds, demos = demos_dirs[8]
+    return ds, demos, write_encoder(tmp_path_factory.mktemp("enc") / "tdc.pt", "tdc", 8, 8)
+
+
+def test_the_start_draw_is_uniform_and_a_pure_function_of_its_inputs():
+    draws = np.array([start_maze(7, env, k, 10) for env in range(4) for k in range(2500)])
+    assert draws.min() == 0 and draws.max() == 9
+    counts = np.bincount(draws, minlength=10)
+    assert counts.min() > 850 and counts.max() < 1150  # 10 000 draws, 1 000 expected each
+    assert [start_maze(7, 1, 3, 10) for _ in range(3)] == [start_maze(7, 1, 3, 10)] * 3
+    assert len({start_maze(s, 0, 0, 1000) for s in range(50)}) > 40  # the seed moves the draws
+
+
+def test_random_starts_train_on_the_train_split_alone(tiny8):
+    ds, demos, encoder = tiny8
+    mazes = read_mazes(demos / "mazes.parquet")
+    split = split_ranges(mazes.first_frame.to_numpy(), int((mazes.prefix_length + mazes.expert_length + 1).sum()),
+                         PAIRS)  # fmt: skip
+    task = TaskParams(start="random", time_limit=5)
+    assert training_mazes(task, PAIRS, mazes) == split["train"].maze_hi == 3
+    assert training_mazes(TaskParams(), PAIRS, mazes) is None  # the paper's: the whole video from maze 0
+    with pytest.raises(ParamsError, match="needs pairs.split = 'maze'"):
+        training_mazes(task, PairsParams(split="video"), mazes)
+    env = make_env(ds, "tdc", 4, task, 4, demos, encoder, pairs=PAIRS).env
+    assert env.seq.num_mazes == 3
+    env.reset(seed=5)
+    first = env.maze.copy()
+    starts, seen = set(), set()
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        ended = env._autoreset.copy()
+        env.step(rng.integers(0, 7, size=4))
+        starts.update(env.maze[ended].tolist())  # the maze a restarted env begins at
+        seen.update(env.maze.tolist())
+    assert starts == {0, 1, 2} and seen <= {0, 1, 2}  # every train maze begins episodes; no other is reached
+    again = make_env(ds, "tdc", 4, task, 4, demos, encoder, pairs=PAIRS).env
+    again.reset(seed=5)
+    np.testing.assert_array_equal(again.maze, first)  # the seed decides the draws
+
+
+def test_the_window_pays_the_first_match_among_the_next_checkpoints():
+    emb = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [0, 0]], np.float32)  # 4 checkpoints, then the zero row
+    at = lambda x: np.array([x, 0], np.float32)  # noqa: E731
+    assert matched(at(2), emb, 0, 1, 0.01) == -1  # the paper's rule: the next checkpoint only
+    assert matched(at(2), emb, 0, 3, 0.01) == 2
+    assert matched(at(3), emb, 0, 3, 0.01) == -1  # beyond the window
+    assert matched(at(0), emb, 3, 5, 0.01) == -1  # the zero row past the end never pays
+    assert matched(at(1.05), emb, 1, 2, 0.01) == 1  # within τ = 0.1
+
+
+def test_tau_fraction_and_unit_embeddings(demos_dirs):
+    _, demos = demos_dirs[8]
+    seq = MazeSequence.from_demos(demos, 8, 4)
+    env = MazeSequenceEnv(seq, 1, "embedding", exact, TaskParams(embedding_norm="unit", tau_fraction=0.5))
+    np.testing.assert_allclose(np.linalg.norm(env.checkpoint_emb[:-1], axis=1), 1, atol=1e-6)
+    a, b = env.encoder(seq.consecutive_obs[:, 0]), env.encoder(seq.consecutive_obs[:, 1])
+    assert env.step_distance == pytest.approx(float(np.median(np.linalg.norm(a - b, axis=1))))
+    assert env.tau == pytest.approx(0.5 * env.step_distance) and 0 < env.tau < 1
+    raw = exact(seq.checkpoint_obs)
+    centred = raw - raw.mean(axis=0)
+    np.testing.assert_allclose(env.checkpoint_emb[:-1], centred / np.linalg.norm(centred, axis=1, keepdims=True),
+                               atol=1e-6)  # fmt: skip
+    env.reset()
+    env.step(np.array([2]))
+    np.testing.assert_allclose(np.linalg.norm(env.state_embeddings(), axis=1), 1, atol=1e-6)
+
+
+def test_shaping_telescopes_over_an_episode(demos_dirs):
+    """With γ = 1 the shaping terms of an episode sum to Φ(end) − Φ(start) = −Φ(start) (Φ = 0 once
+    terminated): the expert's return is its checkpoints plus exactly that."""
+    _, demos = demos_dirs[8]
+    seq = MazeSequence.from_demos(demos, 8, 4)
+    plain = MazeSequenceEnv(seq, 1, "embedding", exact, TaskParams())
+    shaped = MazeSequenceEnv(seq, 1, "embedding", exact, TaskParams(shaping=0.5), gamma=1.0)
+    plain.reset(), shaped.reset()
+    start = shaped._potential[0]
+    assert start < 0
+    total, base = 0.0, 0.0
+    for a in seq.expert_actions:
+        base += plain.step(np.array([a]))[1][0]
+        _, r, term, _, _ = shaped.step(np.array([a]))
+        total += r[0]
+    assert term[0] and base == seq.num_checkpoints
+    assert total == pytest.approx(base - 0.5 * start, abs=1e-6)
+
+
+def test_the_policy_sees_its_own_embedding_when_asked(tiny8, tmp_path):
+    ds, demos, encoder = tiny8
+    task = TaskParams(observe_state=True, time_limit=10)
+    env = make_env(ds, "tdc", 4, task, 2, demos, encoder, pairs=PAIRS)
+    obs = env.reset()
+    assert set(obs) == {"grid", "goal", "state"} and obs["state"].shape == obs["goal"].shape
+    np.testing.assert_array_equal(obs["state"], env.env.state_embeddings())
+    with pytest.raises(ValueError, match="need embeddings"):
+        make_env(ds, "sparse", 4, task, 2, demos, None)
+    m = run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep",
+                  pairs=PAIRS)  # fmt: skip
+    assert m["task"]["start"] == "first" and m["timesteps"] == 128
+
+
+def test_the_agent_logs_its_held_out_share(tiny8, tmp_path):
+    ds, demos, encoder = tiny8
+    check = HeldoutCheck(ds, "tdc", 4, TaskParams(time_limit=5), PAIRS, demos, encoder, 2)
+    assert [len(e.seq.start_obs) for e in check.condition.envs] == [1, 1]  # one-maze sequences
+    mazes = [int(r.source_maze.iloc[0]) for r in check.condition.mazes]
+    assert min(mazes) >= 4  # the test split: mazes 4 and 5 of 6
+    task = TaskParams(start="random", time_limit=5)
+    m = run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep",
+                  pairs=PAIRS)  # fmt: skip
+    assert m["task"]["training_mazes"] == 3
+    rows = [line.split("\t") for line in (tmp_path / "rep/curves.tsv").read_text().splitlines()]
+    col = rows[0].index("heldout_solved")
+    shares = [float(r[col]) for r in rows[1:]]
+    assert len(shares) == 2 and all(s in (0.0, 0.5, 1.0) for s in shares)  # every rollout (heldout_every 1)
