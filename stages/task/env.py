@@ -233,11 +233,19 @@ class MazeSequenceEnv(VectorEnv):
     # ------------------------------------------------------------ state
 
     def _tabulate(self, mazes: np.ndarray) -> None:
-        """Encode the start rooms of the mazes not tabulated yet (`start_room_states`), in a few calls."""
-        todo = mazes[~self._tabulated[mazes]]
-        for m in np.unique(todo).tolist():
-            self._tabulated[m] = True
-            keys, frames = start_room_states(self.seq, m)
+        """Encode what an agent entering these mazes meets first, for those not tabulated yet: under
+        `start: first` each start room (`start_room_states`, in a few calls: every agent of a run
+        enters the same few mazes and roams their rooms), under `random` the start states with their
+        turned twins, in one call (a maze is entered rarely there; the states it visits are encoded as
+        it visits them, and a whole room would cost several times as many frames)."""
+        todo = np.unique(mazes[~self._tabulated[mazes]])
+        self._tabulated[todo] = True
+        if self.task.start == "random" and len(todo):
+            rooms = [start_room_states(self.seq, m, whole_room=False) for m in todo.tolist()]
+            rooms = [(np.concatenate([k for k, _ in rooms]), np.concatenate([f for _, f in rooms]))]
+        else:
+            rooms = [start_room_states(self.seq, m) for m in todo.tolist()]
+        for keys, frames in rooms:
             new = self.cache.missing(keys)
             keys, frames = keys[new], frames[new]
             for s in range(0, len(keys), TABLE_BATCH):

@@ -18,8 +18,9 @@ from stages.task.cache import state_keys
 from stages.world.maze import COLOR_RED, DIR_TO_VEC, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, OBJ_EMPTY, OBJ_GOAL, read_pose
 
 
-def start_room_states(seq: MazeSequence, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """(keys int64[S], frames uint8[S, W, W, 3]) of every state of maze m with its doors closed.
+def start_room_states(seq: MazeSequence, m: int, whole_room: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """(keys int64[S], frames uint8[S, W, W, 3]) of every state of maze m with its doors closed (or,
+    without `whole_room`, of the start cell alone).
 
     The cells the agent can walk to from its start with every door shut (floor
     and the goal: minigrid's forward rule, closed doors blocking), in all four
@@ -30,7 +31,7 @@ def start_room_states(seq: MazeSequence, m: int) -> tuple[np.ndarray, np.ndarray
     (sx, sy), w = seq.start_pos[m], seq.size
     floor[sx, sy] = (OBJ_EMPTY, 0, 0)
     walkable = (floor[..., 0] == OBJ_EMPTY) | (floor[..., 0] == OBJ_GOAL)
-    seen, todo = {(int(sx), int(sy))}, [(int(sx), int(sy))]
+    seen, todo = {(int(sx), int(sy))}, [(int(sx), int(sy))] if whole_room else []
     while todo:  # flood fill, a room has at most W² cells
         x, y = todo.pop()
         for dx, dy in DIR_TO_VEC.tolist():
