@@ -21,12 +21,13 @@ from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
-from stages.runs import read_runs, read_tsv, summarise
+from stages.runs import PALETTE, curve_over_seeds, read_runs, read_tsv, summarise
 
 REWARDS = {"sparse": ("RL (sparse)", GREEN), "vae": ("VAE", ORANGE), "tdc": ("TDC (ours)", BLUE)}
 #: Where committed copies of experiment results live; each run folder as reports/agents/<ds>/<reward>.
 EXPERIMENTS = Path("reports/experiments")
 FIGURE10 = EXPERIMENTS / "checkpoint_every_8"
+UNSEEN = "unseen_mazes"  # the experiments of the section "Beyond the paper: unseen mazes": folders unseen_mazes*
 FIGURE10_COMMAND = "dvc exp run -S checkpoint_every=8"
 #: Committed paper-budget agent runs (folders of EXPERIMENTS) and what they were made with.
 PAPER_BUDGET_RUNS = {
@@ -318,31 +319,71 @@ def experiment_tables(root: Path) -> str:
     """Every committed experiment's runs.tsv (stages/runs.py) as mean ± std over its seeds."""
     parts = []
     for path in sorted((root / EXPERIMENTS).glob("*/runs.tsv")):
-        rows = read_runs(path)
-        columns = {
-            "best max checkpoint": "max_checkpoint_best", "final max checkpoint": "max_checkpoint_final",
-            "steps per solved maze (final)": "steps_per_maze_final", "expert": "expert_steps_per_maze",
-            "train mazes solved": "train_mazes_solved", "held-out solved": "heldout_solved",
-            "held-out solved, sampled": "heldout_solved_sampled", "steps/s": "steps_per_second",
-        }  # fmt: skip
-        stats = {c: summarise(rows, c) for c in columns.values()}
-        keys = sorted({(r["dataset"], r["reward"], r["variant"]) for r in rows})
-
-        def cell(column, key, stats=stats):
-            if key not in stats[column]:
-                return "–"
-            mean, std, n = stats[column][key]
-            if column.startswith("heldout"):
-                return f"{100 * mean:.0f} %" + (f" ± {100 * std:.0f}" if n > 1 else "")
-            num = lambda v: f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"  # noqa: E731
-            return num(mean) + (f" ± {num(std)}" if n > 1 else "")
-
-        runs = summarise(rows, "timesteps")
-        body = [[*k, runs[k][2], *(cell(c, k) for c in columns.values())] for k in keys]
         name = path.parent.relative_to(root)
-        parts.append(f"`{name}/runs.tsv` (one row per run; its README says how they were made):\n\n"
-                     + table(["dataset", "reward", "variant", "runs", *columns], body))  # fmt: skip
+        parts.append(f"`{name}/runs.tsv` (one row per run; its README says how they were made):\n\n" + runs_table(path))
     return "\n\n".join(parts) or "_None committed._"
+
+
+def runs_table(path: Path) -> str:
+    """One runs.tsv as a table: a row per (dataset, reward, variant), mean ± std over its runs."""
+    rows = read_runs(path)
+    columns = {
+        "best max checkpoint": "max_checkpoint_best", "final max checkpoint": "max_checkpoint_final",
+        "steps per solved maze (final)": "steps_per_maze_final", "expert": "expert_steps_per_maze",
+        "train mazes solved": "train_mazes_solved", "held-out solved": "heldout_solved",
+        "held-out solved, sampled": "heldout_solved_sampled", "held-out steps / expert's": "heldout_steps_ratio",
+        "steps/s": "steps_per_second",
+    }  # fmt: skip
+    stats = {c: summarise(rows, c) for c in columns.values()}
+    keys = sorted({(r["dataset"], r["reward"], r["variant"]) for r in rows})
+
+    def cell(column, key):
+        if key not in stats[column]:
+            return "–"
+        mean, std, n = stats[column][key]
+        if column.startswith("heldout"):
+            return f"{100 * mean:.0f} %" + (f" ± {100 * std:.0f}" if n > 1 else "")
+        num = lambda v: f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"  # noqa: E731
+        return num(mean) + (f" ± {num(std)}" if n > 1 else "")
+
+    runs = summarise(rows, "timesteps")
+    body = [[*k, runs[k][2], *(cell(c, k) for c in columns.values())] for k in keys]
+    return table(["dataset", "reward", "variant", "runs", *columns], body)
+
+
+def unseen_mazes(root: Path, out: Path) -> str:
+    """Each `reports/experiments/unseen_mazes*` experiment: its runs table, the held-out share against
+    timesteps (mean over seeds, their range shaded), and the GIF of its best run on held-out mazes."""
+    parts = []
+    for path in sorted((root / EXPERIMENTS).glob(f"{UNSEEN}*/runs.tsv")):
+        experiment = path.parent
+        name = experiment.name
+        parts.append(
+            f"`{experiment.relative_to(root)}` (its README says how the runs were made):\n\n" + runs_table(path)
+        )
+        curves = curve_over_seeds(experiment, "heldout_solved")
+        lines = [
+            Series([(t, m) for t, m, _, _ in points], PALETTE[i % len(PALETTE)],
+                   band=[(t, lo, hi) for t, _, lo, hi in points], label=variant)
+            for i, ((_, _, variant), points) in enumerate(sorted(curves.items()))
+        ]  # fmt: skip
+        if lines:
+            line_panels(out / f"{name}_heldout.png", f"{name}: held-out mazes solved (deterministic) during training",
+                        [("share of held-out mazes solved", lines)], "timesteps")  # fmt: skip
+            parts.append(f"![{name}: held-out mazes solved against timesteps](report/{name}_heldout.png)")
+        rows = [r for r in read_runs(path) if r.get("heldout_solved") is not None]
+        if rows:
+            best = max(rows, key=lambda r: (r["heldout_solved"], -r["seed"]))
+            folders = [p.parent for p in sorted(experiment.rglob("run.json"))
+                       if all(load(p).get(k) == best[k] for k in ("dataset", "reward", "variant", "seed"))]  # fmt: skip
+            gif = folders[0] / "eval/agent.gif" if folders else None
+            if gif is not None and gif.exists():
+                parts.append(
+                    f"The best run ({best['variant']}, seed {best['seed']}: {fmt(best['heldout_solved'], True)} of "
+                    f"held-out mazes) on its first training and held-out mazes: [`{gif.relative_to(root)}`]"
+                    f"({gif.relative_to(root / 'reports')})."
+                )
+    return "\n\n".join(parts) or f"_Not run: no `{EXPERIMENTS / UNSEEN}*` experiment committed._"
 
 
 def run_report(params: Params, root: Path = Path("."), out_md: Path | None = None) -> dict:
@@ -385,6 +426,9 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,
+        "## Beyond the paper: unseen mazes\n\nAgents trained from random starts in the train split's mazes "
+        "(`task.start: random`), rolled out on test-split mazes they never saw, each paid at its own expert's "
+        "checkpoints (the evaluate stage's `held-out` condition).\n\n" + unseen_mazes(root, fig_dir),
         "## Experiments: runs tables (mean ± std over seeds)\n\n" + experiment_tables(root),
         "## Reading\n\n" + reading(summary, budget_summaries, params),
     ]

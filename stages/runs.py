@@ -21,7 +21,7 @@ from stages.plots import Series, line_panels
 COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
     "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
-    "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5",
+    "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5", "heldout_steps_ratio",
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
@@ -84,6 +84,7 @@ def run_row(folder: Path) -> dict:
         train_seconds=agent["timing"]["train_seconds"],
         model_md5=hashlib.md5(model.read_bytes()).hexdigest() if model.exists() else None,
         encoder_md5=run.get("encoder_md5"),
+        heldout_steps_ratio=ev["heldout"]["deterministic"]["steps_ratio_to_expert"] if ev else None,
     )
     return row
 
@@ -123,6 +124,22 @@ def summarise(rows: list[dict], column: str) -> dict[tuple, tuple[float, float, 
         if r.get(column) is not None:
             groups.setdefault((r["dataset"], r["reward"], r["variant"]), []).append(float(r[column]))
     return {k: (statistics.mean(v), statistics.stdev(v) if len(v) > 1 else 0.0, len(v)) for k, v in groups.items()}
+
+
+def curve_over_seeds(experiment: Path, column: str) -> dict[tuple, list[tuple[int, float, float, float]]]:
+    """(dataset, reward, variant) → [(timesteps, mean, min, max)] of a `curves.tsv` column over that
+    variant's runs (its seeds), at the timesteps where every one of them logged it."""
+    by_variant: dict[tuple, list[dict[int, float]]] = {}
+    for p in sorted(Path(experiment).rglob("run.json")):
+        run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
+        points = {r["timesteps"]: float(r[column]) for r in curves if r.get(column) is not None}
+        by_variant.setdefault((run["dataset"], run["reward"], run["variant"]), []).append(points)
+    out = {}
+    for key, runs in by_variant.items():
+        common = sorted(set.intersection(*(set(r) for r in runs)))
+        if common:
+            out[key] = [(t, statistics.mean(v := [r[t] for r in runs]), min(v), max(v)) for t in common]
+    return out
 
 
 #: Line colours of the comparison figure, one per run (cycled).

@@ -10,7 +10,17 @@ from stages.agent.train import run_agent
 from stages.errors import BadFileError, MissingFileError
 from stages.evaluate import run_evaluate
 from stages.params import AgentParams, DatasetParams, EvaluateParams, PairsParams, PolicyParams, TaskParams
-from stages.runs import COLUMNS, comparison_png, read_runs, summarise, wall_seconds, write_runs
+from stages.report import unseen_mazes
+from stages.runs import (
+    COLUMNS,
+    comparison_png,
+    curve_over_seeds,
+    read_runs,
+    read_tsv,
+    summarise,
+    wall_seconds,
+    write_runs,
+)
 
 DATASET = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=7)
 AGENT = AgentParams(
@@ -83,3 +93,20 @@ def test_the_comparison_figures_are_drawn(experiment, tmp_path):
     comparison_png(experiment, tmp_path / "comparison.png")
     for name in ("comparison.png", "comparison_seconds.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_report_draws_each_unseen_mazes_experiment_over_its_seeds(experiment, tmp_path):
+    exp = tmp_path / "reports/experiments/unseen_mazes_tiny"
+    shutil.copytree(experiment, exp)
+    write_runs(exp)
+    ((key, points),) = curve_over_seeds(exp, "heldout_solved").items()
+    assert key == ("tiny", "tdc", "default") and points[-1][0] == 128  # both seeds log it at their last rollout
+    logged = [read_tsv(exp / f"tiny/tdc/seed{s}/agent/curves.tsv")[-1]["heldout_solved"] for s in (0, 1)]
+    assert points[-1][1:] == (sum(logged) / 2, min(logged), max(logged))
+    (exp / "tiny/tdc/seed0/eval/agent.gif").write_bytes(b"GIF89a")
+    out = tmp_path / "reports/report"
+    out.mkdir(parents=True)
+    text = unseen_mazes(tmp_path, out)
+    assert (out / "unseen_mazes_tiny_heldout.png").exists() and "held-out solved" in text
+    assert "(experiments/unseen_mazes_tiny/tiny/tdc/seed0/eval/agent.gif)" in text  # the best (evaluated) run
+    assert unseen_mazes(tmp_path / "elsewhere", out).startswith("_Not run")
