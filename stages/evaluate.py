@@ -50,7 +50,7 @@ from stages.errors import run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.records import ROLLOUT, Frames, read_frames, read_mazes, write_mcap
-from stages.task.rewards import REWARDS, reward_encoder
+from stages.task.rewards import reward_encoder, reward_parser
 from stages.world.maze import read_pose
 from stages.world.render import png, render_frames
 
@@ -245,12 +245,7 @@ def run_evaluate(
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
-
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
-    parser.add_argument("reward", choices=REWARDS)
-    parser.add_argument("--params", default="params.yaml")
+    parser = reward_parser(__doc__)
     parser.add_argument("--model", type=Path, help="another model.zip (default: the agent stage's)")
     parser.add_argument("--encoder", type=Path, help="the encoder that model was trained with (default: the stage's)")
     parser.add_argument("--out", type=Path, help="write metrics.json, agent.gif and rollouts.mcap here instead")

@@ -26,12 +26,10 @@ import torch
 import torch.nn.functional as F
 
 from stages import paper
-from stages.atomic import write_json
 from stages.encoders.augment import Dihedral
 from stages.encoders.data import EncoderData, load_encoder_data
-from stages.encoders.files import save_encoder
 from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
-from stages.encoders.report import confusion, confusion_png, write_curves
+from stages.encoders.report import confusion, confusion_png, write_stage_outputs
 from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli
 from stages.params import DatasetParams, TdcParams, load_params, stage_parser
@@ -190,13 +188,10 @@ def run_tdc(
         "buckets": buckets,
         "best_epoch": state.best_epoch,
     }
-    save_encoder(out_path, model, cfg, info)
-    report_dir.mkdir(parents=True, exist_ok=True)
-    write_curves(report_dir / "curves.tsv", state.history)
     title = f"TDC test confusion, {dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}: acc {test['accuracy']:.1%}"
-    confusion_png(report_dir / "confusion.png", confusion(data.pairs["test"].bucket, pred, len(labels)), labels, title)
-    write_json(report_dir / "metrics.json", metrics)
-    resume.unlink(missing_ok=True)  # the run is complete; nothing to resume
+    matrix = confusion(data.pairs["test"].bucket, pred, len(labels))
+    write_stage_outputs(out_path, model, cfg, info, report_dir, state.history, metrics, resume,
+                        lambda folder: confusion_png(folder / "confusion.png", matrix, labels, title))  # fmt: skip
     return metrics
 
 

@@ -22,11 +22,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stages.atomic import atomic_path, write_json
+from stages.atomic import atomic_path
 from stages.encoders.data import EncoderData, load_encoder_data
-from stages.encoders.files import save_encoder
 from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
-from stages.encoders.report import write_curves
+from stages.encoders.report import write_stage_outputs
 from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli
 from stages.params import DatasetParams, VaeParams, load_params, stage_parser
@@ -201,12 +200,8 @@ def run_vae(
         },
     }
     info = {"dataset": dataset.model_dump(), "params": params.model_dump(), "best_epoch": state.best_epoch}
-    save_encoder(out_path, model, cfg, info)
-    report_dir.mkdir(parents=True, exist_ok=True)
-    write_curves(report_dir / "curves.tsv", state.history)
-    reconstruction_png(report_dir / "reconstructions.png", model, objective)
-    write_json(report_dir / "metrics.json", metrics)
-    resume.unlink(missing_ok=True)
+    picture = lambda folder: reconstruction_png(folder / "reconstructions.png", model, objective)  # noqa: E731
+    write_stage_outputs(out_path, model, cfg, info, report_dir, state.history, metrics, resume, picture)
     return metrics
 
 

@@ -10,11 +10,12 @@ import torch
 from tiny import write_encoder
 
 from stages.agent.model_file import load_model
-from stages.agent.train import REWARDS, PhaseTimer, TrainingLog, make_env, make_ppo, run_agent
+from stages.agent.train import PhaseTimer, TrainingLog, make_env, make_ppo, run_agent
 from stages.encoders import EncoderFileError
 from stages.params import AgentParams, ParamsError, PolicyParams, TaskParams, parse_params
 from stages.records import read_mazes
 from stages.task import MazeSequence
+from stages.task.rewards import REWARDS
 
 TINY = AgentParams(
     datasets=["tiny8"], total_timesteps=256, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=2, save_every=1,

@@ -46,7 +46,7 @@ from stages.plots import Series, line_panels
 from stages.records import read_frames, read_mazes, split_ranges
 from stages.runtime import cpu_has_bf16, fingerprint, resolve_device
 from stages.task import MazeSequence
-from stages.task.rewards import REWARDS, reward_encoder, task_env
+from stages.task.rewards import reward_encoder, reward_parser, task_env
 
 #: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
 #: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11);
@@ -448,12 +448,7 @@ def curves_png(path: Path, rows: list[dict], title: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
-
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("dataset", help="a key of `datasets` in params.yaml")
-    parser.add_argument("reward", choices=REWARDS)
-    parser.add_argument("--params", default="params.yaml")
+    parser = reward_parser(__doc__)
     args = parser.parse_args(argv)
     params = load_params(args.params)
     paths = DatasetPaths(args.dataset)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from stages.atomic import atomic_path
+from stages.atomic import atomic_path, write_json
+from stages.encoders.files import save_encoder
 
 CURVE_COLUMNS = ("epoch", "train_loss", "train_acc", "val_loss", "val_acc")
 
@@ -50,3 +52,17 @@ def confusion_png(path: Path, matrix: np.ndarray, labels: list[str], title: str)
             draw.text((x0 + 10, y0 + cell // 3 + 14), f"{matrix[i, j]}", fill=ink, font=font)
     with atomic_path(path) as tmp:
         img.save(tmp, format="PNG")
+
+
+def write_stage_outputs(
+    out_path: Path, model, cfg, info: dict, report_dir: Path, history: list[dict], metrics: dict,
+    resume: Path, picture: Callable[[Path], None],
+) -> None:  # fmt: skip
+    """An encoder stage's end: the encoder file, its curves, its picture (`picture(report_dir)`), its
+    metrics, and the resume file gone (the run is complete: nothing to resume)."""
+    save_encoder(out_path, model, cfg, info)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    write_curves(report_dir / "curves.tsv", history)
+    picture(report_dir)
+    write_json(report_dir / "metrics.json", metrics)
+    resume.unlink(missing_ok=True)

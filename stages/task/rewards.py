@@ -10,10 +10,11 @@ its plain specification, which they are held to, is `reference.py`.
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from stages.encoders import Encoder, load_encoder
-from stages.params import DatasetParams, ParamsError, TaskParams
+from stages.params import DatasetParams, ParamsError, TaskParams, stage_parser
 from stages.task.env import MazeSequenceEnv
 from stages.task.sequence import MazeSequence
 
@@ -32,3 +33,10 @@ def task_env(
 ) -> MazeSequenceEnv:
     """The maze-sequence task paid by `encoder`'s checkpoints, or the sparse one where it is None."""
     return MazeSequenceEnv(sequence, n_envs, "sparse" if encoder is None else "embedding", encoder, task, gamma)
+
+
+def reward_parser(doc: str | None) -> argparse.ArgumentParser:
+    """The command line of the per-run stages (agent, evaluate): `<dataset> <reward> [--params F]`."""
+    parser = stage_parser(doc)
+    parser.add_argument("reward", choices=REWARDS)
+    return parser
