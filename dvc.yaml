@@ -70,6 +70,7 @@ stages:
         - stages/paper.py
         - stages/encoders/augment.py
         - stages/encoders/networks.py
+        - stages/encoders/kinds.py
         - stages/encoders/train.py
         - stages/runtime.py
         - stages/encoders/data.py
@@ -108,6 +109,7 @@ stages:
       deps:
         - stages/vae.py
         - stages/encoders/networks.py
+        - stages/encoders/kinds.py
         - stages/encoders/train.py
         - stages/runtime.py
         - stages/encoders/data.py
@@ -147,6 +149,7 @@ stages:
         - stages/expert/bfs.py
         - stages/encoders/files.py
         - stages/encoders/networks.py
+        - stages/encoders/kinds.py
         - stages/records.py
         - data/demos/${key}/frames.parquet
         - data/demos/${key}/mazes.parquet
@@ -192,6 +195,7 @@ stages:
       - stages/world/maze.py
       - stages/encoders/files.py
       - stages/encoders/networks.py
+      - stages/encoders/kinds.py
       - stages/records.py
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
@@ -243,6 +247,7 @@ stages:
         - stages/world/maze.py
         - stages/encoders/files.py
         - stages/encoders/networks.py
+        - stages/encoders/kinds.py
         - stages/records.py
         - data/demos/${item}/frames.parquet
         - data/demos/${item}/mazes.parquet
@@ -291,6 +296,7 @@ stages:
       - stages/world
       - stages/encoders/files.py
       - stages/encoders/networks.py
+      - stages/encoders/kinds.py
       - stages/records.py
       - data/demos/${item.dataset}/frames.parquet
       - data/demos/${item.dataset}/mazes.parquet
@@ -335,6 +341,7 @@ stages:
         - stages/world
         - stages/encoders/files.py
         - stages/encoders/networks.py
+        - stages/encoders/kinds.py
         - stages/records.py
         - data/demos/${item}/frames.parquet
         - data/demos/${item}/mazes.parquet
@@ -384,6 +391,11 @@ stages:
       - stages/paths.py
       - stages/world/__init__.py
       - stages/world/maze.py
+      - stages/encoders/__init__.py
+      - stages/encoders/files.py
+      - stages/encoders/kinds.py
+      - stages/encoders/networks.py
+      - stages/runtime.py
     params:
       - datasets
       - checkpoint_every

@@ -37,6 +37,7 @@ from tqdm import tqdm
 from stages import paper
 from stages.atomic import atomic_path, write_json
 from stages.encoders import Encoder, load_encoder
+from stages.encoders.kinds import KINDS
 from stages.errors import run_cli
 from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
 from stages.params import AnalysisParams, DatasetParams, load_params, stage_parser
@@ -44,7 +45,7 @@ from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
 from stages.records import Frames, read_frames, read_mazes, read_pairs
 
-REPRESENTATIONS = ("tdc", "vae", "raw")
+REPRESENTATIONS = (*KINDS, "raw")  # every encoder's embedding, and the frame's own pixels
 
 
 def unit_rows(z: np.ndarray) -> np.ndarray:
@@ -167,15 +168,12 @@ def run_analysis(
     params: AnalysisParams,
     demos_dir: Path,
     pairs_dir: Path,
-    tdc_path: Path,
-    vae_path: Path,
+    encoder_paths: dict[str, Path],
     report_dir: Path,
     progress: bool = False,
 ) -> dict:
     """The whole stage for one dataset; returns the metrics written to `report_dir/metrics.json`."""
-    encoders = {
-        kind: load_encoder(p, "cpu", kind, dataset.grid_size) for kind, p in (("tdc", tdc_path), ("vae", vae_path))
-    }
+    encoders = {kind: load_encoder(encoder_paths[kind], "cpu", kind, dataset.grid_size) for kind in KINDS}
     frames = read_frames(Path(demos_dir) / "frames.parquet")
     mazes_table = read_mazes(Path(demos_dir) / "mazes.parquet")
     if frames.grid_size != dataset.grid_size:
@@ -274,7 +272,7 @@ def main(argv: list[str] | None = None) -> None:
     paths = DatasetPaths(args.dataset)
     m = run_analysis(
         params.dataset(args.dataset), params.analysis, paths.demos, paths.pairs,
-        paths.encoder("tdc"), paths.encoder("vae"), paths.analysis_reports, progress=True,
+        {kind: paths.encoder(kind) for kind in KINDS}, paths.analysis_reports, progress=True,
     )  # fmt: skip
     t = m["test"]
     print(

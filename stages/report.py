@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from stages.atomic import atomic_path, write_json
+from stages.encoders.kinds import KINDS, PAYING
 from stages.errors import run_cli
 from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
@@ -23,7 +24,10 @@ from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
 from stages.runs import PALETTE, curve_over_seeds, read_runs, read_tsv, summarise
 
-REWARDS = {"sparse": ("RL (sparse)", GREEN), "vae": ("VAE", ORANGE), "tdc": ("TDC (ours)", BLUE)}
+#: Each reward's label and colour: the baseline, then each encoder that pays (encoders/kinds.py).
+REWARDS = {"sparse": ("RL (sparse)", GREEN)} | {
+    k: (KINDS[k].label, c) for k, c in zip(PAYING, (BLUE, ORANGE, *PALETTE))
+}
 #: Where committed copies of experiment results live; each run folder as reports/agents/<ds>/<reward>.
 EXPERIMENTS = Path("reports/experiments")
 FIGURE10 = EXPERIMENTS / "checkpoint_every_8"

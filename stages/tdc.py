@@ -28,7 +28,8 @@ import torch.nn.functional as F
 from stages import paper
 from stages.encoders.augment import Dihedral
 from stages.encoders.data import EncoderData, load_encoder_data
-from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig, build_network
+from stages.encoders.kinds import build_network
+from stages.encoders.networks import PAPER_CODE_DIFFERENCES, NetConfig
 from stages.encoders.report import confusion, confusion_png, write_stage_outputs
 from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli

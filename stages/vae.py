@@ -24,7 +24,8 @@ import torch
 
 from stages.atomic import atomic_path
 from stages.encoders.data import EncoderData, load_encoder_data
-from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, build_network, vae_loss
+from stages.encoders.kinds import build_network
+from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, vae_loss
 from stages.encoders.report import write_stage_outputs
 from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, run_fingerprint
 from stages.errors import run_cli

@@ -71,7 +71,7 @@ def world(tmp_path_factory):
 def analyse(world, out, tdc=None, vae=None, params=TINY):
     ds, root, files = world
     tdc, vae = tdc or files["tdc", 8], vae or files["vae", 8]
-    return run_analysis(ds, params, root / "demos", root / "pairs", tdc, vae, out)
+    return run_analysis(ds, params, root / "demos", root / "pairs", {"tdc": tdc, "vae": vae}, out)
 
 
 def test_a_tiny_run_writes_every_figure_and_repeats_itself(world, tmp_path):

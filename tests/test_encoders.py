@@ -10,7 +10,8 @@ from safetensors.torch import load_file, save_file
 
 from stages.demos import run_demos
 from stages.encoders import EncoderFileError, embed, load_encoder, save_encoder
-from stages.encoders.networks import VOCAB, CellEmbedding, Conv3x3, NetConfig, build_network, vae_loss
+from stages.encoders.kinds import build_network
+from stages.encoders.networks import VOCAB, CellEmbedding, Conv3x3, NetConfig, vae_loss
 from stages.encoders.train import cpu_threads, learning_rate, resolve_runtime
 from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams, VaeParams
@@ -267,7 +268,7 @@ def test_an_encoder_file_is_the_same_bytes_in_any_process(tmp_path):
 
     code = (
         "import sys, torch; from stages.encoders import save_encoder;"
-        "from stages.encoders.networks import NetConfig, build_network;"
+        "from stages.encoders.kinds import build_network; from stages.encoders.networks import NetConfig;"
         "cfg = NetConfig('tdc', 8, channels=4, embedding_dim=8); torch.manual_seed(0);"
         "save_encoder(sys.argv[1], build_network(cfg), cfg, {'note': 'x'})"
     )

@@ -6,7 +6,8 @@ import torch
 
 from stages.demos import run_demos
 from stages.encoders import save_encoder
-from stages.encoders.networks import NetConfig, build_network
+from stages.encoders.kinds import build_network
+from stages.encoders.networks import NetConfig
 from stages.params import DatasetParams, DemosParams
 
 

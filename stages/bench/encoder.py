@@ -27,7 +27,8 @@ import torch
 
 from stages.demos import run_demos
 from stages.encoders.data import load_encoder_data
-from stages.encoders.networks import NetConfig, build_network
+from stages.encoders.kinds import build_network
+from stages.encoders.networks import NetConfig
 from stages.encoders.train import epoch_order, resolve_runtime, train_epoch
 from stages.pairs import run_pairs
 from stages.params import DatasetParams, DemosParams, PairsParams, SplitSizes, TdcParams

@@ -82,7 +82,8 @@ def bench_ppo(repeats: int, ours_steps: int = 65_536, reference_steps: int = 819
     scratch = tempfile.TemporaryDirectory()
     if not encoder_path.exists():  # the stage's TDC network with random weights, saved as the stage saves one
         from stages.encoders import save_encoder
-        from stages.encoders.networks import NetConfig, build_network
+        from stages.encoders.kinds import build_network
+        from stages.encoders.networks import NetConfig
 
         t_ = params.tdc
         cfg = NetConfig("tdc", 16, t_.channels, t_.embedding_dim, t_.downsample, classes=len(params.pairs.buckets))

@@ -94,7 +94,8 @@ def tdc_network_encoder(params, grid_size: int = 16):
     import torch
 
     from stages.encoders.files import Encoder, for_inference
-    from stages.encoders.networks import NetConfig, build_network
+    from stages.encoders.kinds import build_network
+    from stages.encoders.networks import NetConfig
 
     t = params.tdc
     cfg = NetConfig("tdc", grid_size, t.channels, t.embedding_dim, t.downsample, classes=len(params.pairs.buckets))

@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from stages.atomic import atomic_path
-from stages.encoders.networks import CHANNEL_NAMES, VOCAB, Conv3x3, NetConfig, build_network
+from stages.encoders.kinds import build_network
+from stages.encoders.networks import CHANNEL_NAMES, VOCAB, Conv3x3, NetConfig
 from stages.errors import InputError
 from stages.runtime import resolve_device
 

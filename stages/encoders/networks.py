@@ -42,7 +42,7 @@ PAPER_CODE_DIFFERENCES = [
 class NetConfig:
     """Everything needed to rebuild a network; saved inside every encoder file."""
 
-    kind: str  # "tdc" or "vae"
+    kind: str  # a key of encoders/kinds.KINDS
     grid_size: int
     channels: int = 64
     embedding_dim: int = 256  # TDC: the embedding; VAE: the latent
@@ -51,8 +51,6 @@ class NetConfig:
     classes: int = 5  # TDC only: time-difference buckets
 
     def check(self) -> None:
-        if self.kind not in ("tdc", "vae"):
-            raise ValueError(f"kind = {self.kind!r}: must be 'tdc' or 'vae'")
         if self.grid_size % 4:
             raise ValueError(f"grid_size = {self.grid_size}: two ↓2 steps need a multiple of 4")
         if self.downsample not in ("maxpool", "stride"):
@@ -296,8 +294,3 @@ def vae_loss(
     mean, log_var = mean.float(), log_var.float()
     kl = 0.5 * (mean.pow(2) + log_var.exp() - 1 - log_var).sum(1).mean()
     return recon + kl, recon, kl
-
-
-def build_network(cfg: NetConfig, fast: bool = True) -> nn.Module:
-    cfg.check()
-    return (TDC if cfg.kind == "tdc" else VAE)(cfg, fast)

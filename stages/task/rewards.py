@@ -1,8 +1,9 @@
 """The three rewards of the paper's agents, and the task each one pays.
 
     sparse   +1 per maze goal (the pure-RL baseline)
-    vae      +1 at each checkpoint of the expert video reached in the VAE's embedding
-    tdc      +1 at each checkpoint reached in the TDC's embedding (the paper's method)
+    tdc      +1 at each checkpoint of the expert video reached in the TDC's embedding (the paper's method)
+    vae      the same in the VAE's embedding
+(and any other encoder kind that pays: stages/encoders/kinds.py)
 
 The rule itself (a state pays a checkpoint when its embedding is within τ) is `rule.py`'s kernels;
 its plain specification, which they are held to, is `reference.py`.
@@ -14,11 +15,12 @@ import argparse
 from pathlib import Path
 
 from stages.encoders import Encoder, load_encoder
+from stages.encoders.kinds import PAYING
 from stages.params import DatasetParams, ParamsError, TaskParams, stage_parser
 from stages.task.env import MazeSequenceEnv
 from stages.task.sequence import MazeSequence
 
-REWARDS = ("sparse", "vae", "tdc")
+REWARDS = ("sparse", *PAYING)
 
 
 def reward_encoder(dataset: DatasetParams, reward: str, encoder_path: Path | None) -> Encoder | None:
