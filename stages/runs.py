@@ -22,6 +22,7 @@ COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
     "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
     "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5", "heldout_steps_ratio",
+    "train_max_checkpoint",
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
@@ -85,6 +86,7 @@ def run_row(folder: Path) -> dict:
         model_md5=hashlib.md5(model.read_bytes()).hexdigest() if model.exists() else None,
         encoder_md5=run.get("encoder_md5"),
         heldout_steps_ratio=ev["heldout"]["deterministic"]["steps_ratio_to_expert"] if ev else None,
+        train_max_checkpoint=ev["train"]["deterministic"]["max_checkpoint"] if ev else None,
     )
     return row
 

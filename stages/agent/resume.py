@@ -33,7 +33,7 @@ class Resumed:
     rows: list[dict]
     spent: dict
     returns: np.ndarray
-    recent: list[tuple[int, int, float, float]]
+    recent: list[tuple[int, int, float, float, int]]
     arrays: dict[str, np.ndarray]
 
     def restore_random_streams(self) -> None:
@@ -50,7 +50,7 @@ def save_resume(folder: Path, model: PPO, sequence_env, log, meta: dict) -> None
     arrays.update({f"obs_{k}": v for k, v in model._last_obs.items()})
     arrays["episode_starts"] = np.asarray(model._last_episode_starts)
     arrays["returns"] = np.asarray(log._returns, dtype=np.float64)
-    arrays["recent"] = np.array(list(log.recent), dtype=np.float64).reshape(-1, 4)
+    arrays["recent"] = np.array(list(log.recent), dtype=np.float64).reshape(-1, 5)
     arrays["torch_rng"] = torch.get_rng_state().numpy()
     _, keys, pos, has_gauss, cached = np.random.get_state()
     arrays["numpy_rng_keys"] = keys
@@ -77,7 +77,7 @@ def load_resume(folder: Path, fingerprint: str, env, device: str) -> Resumed | N
     env.env.set_state({k[4:]: v for k, v in arrays.items() if k.startswith("env_")})
     model._last_obs = {k[4:]: v for k, v in arrays.items() if k.startswith("obs_")}
     model._last_episode_starts = arrays["episode_starts"]
-    recent = [(int(s), int(c), float(m), float(r)) for s, c, m, r in arrays["recent"]]
+    recent = [(int(s), int(c), float(m), float(r), int(p)) for s, c, m, r, p in arrays["recent"]]
     return Resumed(model, meta["rows"], meta["spent"], arrays["returns"], recent, arrays)
 
 

@@ -49,12 +49,13 @@ from stages.task import MazeSequence
 from stages.task.rewards import reward_encoder, reward_parser, task_env
 
 #: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
-#: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11);
+#: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11: from
+#: maze 0, so empty under random starts), the checkpoints an episode was paid on average;
 #: heldout_solved, every `agent.heldout_every` rollouts and at the last, the share of held-out mazes the
 #: deterministic policy solves (`HeldoutCheck`).
 CURVE_COLUMNS = (
     "timesteps", "episodes", "mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return",
-    "heldout_solved", "steps_per_second",
+    "checkpoints_paid", "heldout_solved", "steps_per_second",
 )  # fmt: skip
 WINDOW = 16
 
@@ -186,13 +187,14 @@ class TrainingLog(PhaseTimer):
 
     def __init__(
         self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1,
-        returns: np.ndarray | None = None, recent: list[tuple[int, int, float, float]] = (),
-        heldout: Callable[[PPO], float | None] | None = None, heldout_every: int = 0,
+        returns: np.ndarray | None = None, recent: list[tuple[int, int, float, float, int]] = (),
+        heldout: Callable[[PPO], float | None] | None = None, heldout_every: int = 0, from_maze_0: bool = True,
     ):  # fmt: skip
         super().__init__(update_threads)
+        self.from_maze_0 = from_maze_0  # episodes begin at maze 0: their max checkpoint is Figure 11's
         self.rows, self.total, self.save_every, self.save = rows, total, save_every, save
         self.heldout, self.heldout_every, self.heldout_seconds = heldout, heldout_every, 0.0
-        self.recent: deque[tuple[int, int, float, float]] = deque(recent, maxlen=WINDOW)
+        self.recent: deque[tuple[int, int, float, float, int]] = deque(recent, maxlen=WINDOW)
         self.episodes = int(rows[-1]["episodes"]) if rows else 0
         self.progress = progress
         self._returns = None if returns is None else np.array(returns, dtype=np.float64)  # a resumed run's
@@ -216,7 +218,8 @@ class TrainingLog(PhaseTimer):
         for i in np.flatnonzero(dones):
             info = self.locals["infos"][i]
             solved, mean = int(info["mazes_solved"]), float(info["mean_steps_per_maze"])
-            self.recent.append((solved, int(info["max_checkpoint"]), mean, float(self._returns[i])))
+            paid = int(info.get("checkpoints_paid", 0))
+            self.recent.append((solved, int(info["max_checkpoint"]), mean, float(self._returns[i]), paid))
             self._returns[i] = 0.0
             self.episodes += 1
         return True
@@ -228,6 +231,8 @@ class TrainingLog(PhaseTimer):
         self._mark, self._steps_at_mark = now, self.num_timesteps
         row = {"timesteps": self.num_timesteps, "episodes": self.episodes, "steps_per_second": round(rate, 1)}
         row.update(window_stats(list(self.recent)))
+        if not self.from_maze_0:
+            row["max_checkpoint"] = None  # an index into the video from wherever the episode began
         row["heldout_solved"] = None
         due = (len(self.rows) + 1) % max(self.heldout_every, 1) == 0 or self.num_timesteps >= self.total
         if self.heldout is not None and self.heldout_every and due:
@@ -240,9 +245,8 @@ class TrainingLog(PhaseTimer):
         self.rows.append(row)
         if self._bar is not None:
             self._bar.update(self.num_timesteps - self._bar.n)
-            self._bar.set_postfix(
-                checkpoint=row["max_checkpoint"], steps_per_maze=row["mean_steps_per_maze"], refresh=False
-            )
+            shown = {"checkpoint": row["max_checkpoint"]} if self.from_maze_0 else {"paid": row["checkpoints_paid"]}
+            self._bar.set_postfix(**shown, steps_per_maze=row["mean_steps_per_maze"], refresh=False)
 
     def _on_training_end(self) -> None:
         super()._on_training_end()
@@ -250,11 +254,13 @@ class TrainingLog(PhaseTimer):
             self._bar.close()
 
 
-def window_stats(episodes: list[tuple[int, int, float, float]]) -> dict:
-    """Figures of a window of ended episodes (solved, max checkpoint, mean steps per solved maze, return);
-    None where there is nothing to average (no episode, or no maze solved)."""
+def window_stats(episodes: list[tuple[int, int, float, float, int]]) -> dict:
+    """Figures of a window of ended episodes (solved, max checkpoint, mean steps per solved maze, return,
+    checkpoints paid); None where there is nothing to average (no episode, or no maze solved)."""
     if not episodes:
-        return dict.fromkeys(("mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return"))
+        return dict.fromkeys(
+            ("mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return", "checkpoints_paid")
+        )
     solved = np.array([e[0] for e in episodes])
     steps = np.array([e[2] for e in episodes])
     # Steps per solved maze, weighted by the mazes each episode solved (an episode's own mean is over its mazes).
@@ -264,6 +270,7 @@ def window_stats(episodes: list[tuple[int, int, float, float]]) -> dict:
         "max_checkpoint": max(e[1] for e in episodes),
         "mazes_solved": round(float(solved.mean()), 3),
         "episode_return": round(float(np.mean([e[3] for e in episodes])), 3),
+        "checkpoints_paid": round(float(np.mean([e[4] for e in episodes])), 3),
     }
 
 
@@ -367,7 +374,7 @@ def run_agent(
         log = TrainingLog(
             rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
             returns=resumed.returns if resumed else None, recent=resumed.recent if resumed else (),
-            heldout=heldout, heldout_every=params.heldout_every,
+            heldout=heldout, heldout_every=params.heldout_every, from_maze_0=task.start == "first",
         )  # fmt: skip
         if resumed is not None:
             resumed.restore_random_streams()  # last: building the model and env drew from them

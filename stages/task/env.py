@@ -36,7 +36,8 @@ Speed). The step itself is `rule.step`, one numba call.
 info (gymnasium vector style, a `_key` mask beside each key):
     every step   maze (index in the sequence), checkpoint (last checkpoint paid, −1 none),
                  maze_steps (steps in the current maze)
-    episode end  mazes_solved, max_checkpoint, mean_steps_per_maze (over solved mazes; NaN if none)
+    episode end  mazes_solved, max_checkpoint, checkpoints_paid (in the episode),
+                 mean_steps_per_maze (over solved mazes; NaN if none)
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ from stages.params import TaskParams
 from stages.task import rule
 from stages.task.cache import EMPTY, EmbeddingCache, Encoder, check_embeddings, state_keys
 from stages.task.rule import (
-    EPISODES,
+    CHECKPOINTS_PAID,
     IDLE,
     INFO_CHECKPOINT,
     INFO_MAZE,
@@ -168,8 +169,8 @@ class MazeSequenceEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
 
-        #: Per env, the columns of `rule.MAZE` … `rule.EPISODES`; the attributes below are views.
-        self.episode = np.zeros((n, EPISODES + 1), dtype=np.int64)
+        #: Per env, the columns `rule.MAZE` … `rule.PAID`; the attributes below are views.
+        self.episode = np.zeros((n, rule.EPISODE_COLUMNS), dtype=np.int64)
         self.maze, self.pointer, self.last_paid = (self.episode[:, c] for c in (MAZE, POINTER, LAST_PAID))
         self.idle, self.solved, self.solved_steps = (self.episode[:, c] for c in (IDLE, SOLVED, SOLVED_STEPS))
         self._flags = np.zeros((3, n), dtype=np.bool_)  # rows GOAL, MINIGRID_TRUNCATED, RESTART
@@ -278,6 +279,7 @@ class MazeSequenceEnv(VectorEnv):
             done = endings[OUT_ENDED]
             info["mazes_solved"], info["_mazes_solved"] = counts[MAZES_SOLVED], done
             info["max_checkpoint"], info["_max_checkpoint"] = counts[MAX_CHECKPOINT], done
+            info["checkpoints_paid"], info["_checkpoints_paid"] = counts[CHECKPOINTS_PAID], done
             info["mean_steps_per_maze"], info["_mean_steps_per_maze"] = scores[MEAN_STEPS], done
         return info
 
@@ -336,7 +338,7 @@ class MazeSequenceEnv(VectorEnv):
         n, c, embedding = self.num_envs, self.cache, self._embedding
         restarted = self._autoreset.copy() if self.task.shaping > 0 else None
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
-        scores, counts, endings = np.empty((2, n)), np.empty((5, n), np.int64), np.empty((3, n), np.bool_)
+        scores, counts, endings = np.empty((2, n)), np.empty((6, n), np.int64), np.empty((3, n), np.bool_)
         grid = np.empty(self._grid_shape, np.uint8)
         goal = np.empty(self._goal_shape, np.float32) if embedding else self._no_goal
         bad, misses, loads, fresh, self._num_ended = rule.step(

@@ -71,7 +71,7 @@ class ReferenceTask:
         self.episodes += 1
         self.obs = self.load(first)
         self.pointer = int(self.seq.first_checkpoint[first])
-        self.last_paid, self.idle, self.solved, self.solved_steps = -1, 0, 0, 0
+        self.last_paid, self.idle, self.solved, self.solved_steps, self.paid = -1, 0, 0, 0, 0
         self.potential = self.phi_potential(self.obs)
         return self.observation(), self.info()
 
@@ -118,6 +118,7 @@ class ReferenceTask:
             p = self.paid_checkpoint(state)
             if p >= 0:
                 self.last_paid, self.pointer = p, p + 1
+                self.paid += 1
                 reward += 1.0
                 progress = True
             if k == 0 and goal and not terminated:  # the next maze's start follows the goal
@@ -147,5 +148,6 @@ class ReferenceTask:
         info = {"maze": self.m, "checkpoint": self.last_paid, "maze_steps": self.maze_steps}
         if end:
             info["mazes_solved"], info["max_checkpoint"] = self.solved, self.last_paid
+            info["checkpoints_paid"] = self.paid
             info["mean_steps_per_maze"] = self.solved_steps / self.solved if self.solved else np.nan
         return info

@@ -27,10 +27,10 @@ from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, CELLS, OBS, OPEN_D
 
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
 
-#: Columns of the envs' `episode`, int64[N, 7]: the maze (index in the sequence), the pointer (next
+#: Columns of the envs' `episode`, int64[N, 8]: the maze (index in the sequence), the pointer (next
 #: checkpoint to reach), the last checkpoint paid (−1 none), idle steps (since the last progress),
-#: mazes solved and their steps, and episodes begun (what `start_maze` draws from).
-MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS, EPISODES = range(7)
+#: mazes solved and their steps, episodes begun (what `start_maze` draws from), checkpoints paid.
+MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS, EPISODES, PAID = range(EPISODE_COLUMNS := 8)
 #: Rows of `flags`, bool[3, N]: minigrid's terminated (the agent stepped onto its maze's goal) and
 #: truncated (unused: the task has its own time limit), as `step_mazes` fills them; and the envs
 #: whose episode ended last step (the next one restarts them).
@@ -38,7 +38,7 @@ GOAL, MINIGRID_TRUNCATED, RESTART = range(3)
 #: A step's fresh outputs, packed: the rows of `scores` float64[2, N], `counts` int64[5, N] and
 #: `endings` bool[3, N].
 REWARD, MEAN_STEPS = range(2)
-MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS = range(5)
+MAZES_SOLVED, MAX_CHECKPOINT, INFO_MAZE, INFO_CHECKPOINT, INFO_MAZE_STEPS, CHECKPOINTS_PAID = range(6)
 OUT_TERMINATED, OUT_TRUNCATED, OUT_ENDED = range(3)
 #: The column of the start table after `load_mazes`'s four: the start state's cache key.
 START_KEY = 4
@@ -77,7 +77,7 @@ def begin_episode(episode, i, rule, first_checkpoint):
     m = start_maze(rule.seed, i, episode[i, EPISODES], first_checkpoint.shape[0] - 1) if rule.random_start else 0
     episode[i, EPISODES] += 1
     episode[i, MAZE], episode[i, POINTER], episode[i, LAST_PAID] = m, first_checkpoint[m], -1
-    episode[i, IDLE] = episode[i, SOLVED] = episode[i, SOLVED_STEPS] = 0
+    episode[i, IDLE] = episode[i, SOLVED] = episode[i, SOLVED_STEPS] = episode[i, PAID] = 0
     return m
 
 
@@ -223,6 +223,7 @@ def settle(
                 p = matched(store[rows[h]], checkpoint_emb, episode[i, POINTER], rule.window, rule.tau2)
                 if p >= 0:
                     episode[i, LAST_PAID], episode[i, POINTER] = p, p + 1
+                    episode[i, PAID] += 1
                     r += 1.0
                     progress = True
             episode[i, IDLE] = 0 if progress else episode[i, IDLE] + 1
@@ -239,6 +240,7 @@ def settle(
         solved = episode[i, SOLVED]
         counts[MAZES_SOLVED, i] = solved if done else 0
         counts[MAX_CHECKPOINT, i] = episode[i, LAST_PAID] if done else -1
+        counts[CHECKPOINTS_PAID, i] = episode[i, PAID] if done else 0
         scores[MEAN_STEPS, i] = episode[i, SOLVED_STEPS] / solved if done and solved > 0 else np.nan
         counts[INFO_MAZE, i], counts[INFO_CHECKPOINT, i] = episode[i, MAZE], episode[i, LAST_PAID]
         counts[INFO_MAZE_STEPS, i] = 0 if loaded else state[i, STEP_COUNT]  # a loaded maze starts at step 0
