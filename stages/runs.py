@@ -72,10 +72,11 @@ def run_row(folder: Path) -> dict:
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}
+    from_maze_0 = agent.get("task", {}).get("start", "first") == "first"  # else not Figure 11's figure
     row.update(
         timesteps=agent["timesteps"],
-        max_checkpoint_best=agent["best"]["max_checkpoint"],
-        max_checkpoint_final=agent["final"]["max_checkpoint"],
+        max_checkpoint_best=agent["best"]["max_checkpoint"] if from_maze_0 else None,
+        max_checkpoint_final=agent["final"]["max_checkpoint"] if from_maze_0 else None,
         steps_per_maze_final=agent["final"]["mean_steps_per_maze"],
         expert_steps_per_maze=agent["expert_steps_per_maze"]["first_mazes"],
         train_mazes_solved=ev["train"]["deterministic"]["mazes_solved"] if ev else None,
