@@ -167,20 +167,30 @@ def comparison_png(experiment: Path, path: Path) -> None:
     for i, p in enumerate(sorted(Path(experiment).rglob("run.json"))):
         run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
         label = f"{run['variant']} {run['seed']}"  # the title says the experiment
-        runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves)))
+        agent = _read(p.parent / "agent/metrics.json")
+        from_maze_0 = agent.get("task", {}).get("start", "first") == "first"
+        runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves), from_maze_0))
 
     def lines(column, by_time=False):
+        """A line per run that logged `column` (the max checkpoint only of runs from maze 0)."""
         return [
             Series(
-                [(t if by_time else r["timesteps"], r[column]) for r, t in zip(c, ts) if r[column] is not None],
+                [(t if by_time else r["timesteps"], r[column]) for r, t in zip(c, ts) if r.get(column) is not None],
                 color,
                 label=label,
             )  # fmt: skip
-            for label, color, c, ts in runs
+            for label, color, c, ts, from_maze_0 in runs
+            if from_maze_0 or column != "max_checkpoint"
         ]
 
     name = Path(experiment).name
     panels = [("max checkpoint crossed", lines("max_checkpoint")), ("mazes solved per episode", lines("mazes_solved"))]
+    for label, column in (
+        ("checkpoints paid per episode", "checkpoints_paid"),
+        ("held-out mazes solved", "heldout_solved"),
+    ):
+        if any(s.points for s in lines(column)):  # panels only runs of later versions have
+            panels.append((label, lines(column)))
     line_panels(path, f"{name}: each run (variant, seed) against timesteps", panels, "timesteps")
     per_second = [("max checkpoint crossed", lines("max_checkpoint", by_time=True))]
     title = f"{name}: each run (variant, seed) against its training seconds"
