@@ -177,6 +177,9 @@ class MazeSequenceEnv(VectorEnv):
         self._autoreset = self._flags[RESTART]
         self._num_ended = 0  # episodes that ended on the last step
         self._potential = np.zeros(n)  # shaping's Φ of each env's current state
+        # What the step reads of `task` beyond the kernels' rule (plain attributes: a step is ~16 µs).
+        self._shaping = task.shaping
+        self._uses_state = self._embedding and (task.observe_state or task.shaping > 0)
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
         # Each maze's start state as `MazeBatch.load` takes it (x, y, direction, number of doors), and
@@ -206,7 +209,7 @@ class MazeSequenceEnv(VectorEnv):
         self._kernel_args = (
             b.grids, b.state, b.door_pos, self.episode, self._flags, self._visits, self._miss_keys, self._miss_frames,
             self._loads, self._tabulated, self._start, s.start_obs, s.door_pos, s.first_checkpoint,
-            self.checkpoint_emb, self._rule,
+            self.checkpoint_emb, tuple(self._rule),
         )  # fmt: skip
 
     def _embed_checkpoints(self, encoder: Encoder, embed_batch: int) -> np.ndarray:
@@ -318,7 +321,7 @@ class MazeSequenceEnv(VectorEnv):
         if seed is not None:
             self._set_rule(int(seed))
         envs = np.flatnonzero(mask)
-        mazes = rule.begin_episodes(self.episode, envs, self._rule, self.seq.first_checkpoint)
+        mazes = rule.begin_episodes(self.episode, envs, tuple(self._rule), self.seq.first_checkpoint)
         self.batch.load(envs, mazes, self.seq.start_obs, self._start, self.seq.door_pos)
         self._tabulate(mazes)
         self._autoreset[envs] = False
@@ -326,7 +329,7 @@ class MazeSequenceEnv(VectorEnv):
         obs = {"grid": self.batch.obs.copy()}
         if self._embedding:
             obs["goal"] = self.checkpoint_emb[self.pointer]
-            if self.task.observe_state or self.task.shaping > 0:
+            if self._uses_state:
                 phi = self.state_embeddings()
                 self._potential[envs] = self._potentials(phi)[envs]
                 if self.task.observe_state:
@@ -336,7 +339,7 @@ class MazeSequenceEnv(VectorEnv):
     def step(self, actions):
         actions = as_actions(actions, self.num_envs)
         n, c, embedding = self.num_envs, self.cache, self._embedding
-        restarted = self._autoreset.copy() if self.task.shaping > 0 else None
+        restarted = self._autoreset.copy() if self._shaping else None
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
         scores, counts, endings = np.empty((2, n)), np.empty((6, n), np.int64), np.empty((3, n), np.bool_)
         grid = np.empty(self._grid_shape, np.uint8)
@@ -354,11 +357,11 @@ class MazeSequenceEnv(VectorEnv):
         if fresh:
             self._tabulate(self._loads[1, :loads])
         obs = {"grid": grid, "goal": goal} if embedding else {"grid": grid}
-        if embedding and (self.task.observe_state or self.task.shaping > 0):
+        if self._uses_state:
             phi = self.state_embeddings()
-            if self.task.shaping > 0:
+            if self._shaping:
                 potential = np.where(endings[OUT_TERMINATED], 0.0, self._potentials(phi))
-                shaped = self.task.shaping * (self.gamma * potential - self._potential)
+                shaped = self._shaping * (self.gamma * potential - self._potential)
                 scores[REWARD] += np.where(restarted, 0.0, shaped)  # a restart step pays nothing
                 self._potential[:] = potential
             if self.task.observe_state:

@@ -93,8 +93,9 @@ class ReferenceTask:
         if not self.embedding:
             return -1
         for p in range(self.pointer, min(self.pointer + self.task.window, self.seq.num_checkpoints)):
-            d = self.phi(obs).astype(np.float64) - self.checkpoint_emb[p]
-            if float(np.cumsum(d * d)[-1]) < self.tau * self.tau:  # summed in order, as the kernel sums
+            d = (self.phi(obs) - self.checkpoint_emb[p]).astype(np.float32)
+            # float32 squares summed in float64, in order: the kernel's arithmetic, so ties at τ go alike
+            if float(np.cumsum((d * d).astype(np.float64))[-1]) < self.tau * self.tau:
                 return p
         return -1
 

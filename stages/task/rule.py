@@ -45,7 +45,9 @@ START_KEY = 4
 
 
 class Rule(NamedTuple):
-    """The rule's scalars, one kernel argument (`TaskParams` as the kernels read it)."""
+    """The rule's scalars (`TaskParams` as the kernels read it). The kernels take it as a plain tuple,
+    read by the field positions below: numba types a named tuple argument on every call, at a cost
+    of ~2 µs a step (13 % of a 64-env step), a plain tuple in its fast path."""
 
     tau2: float  # τ²: a state pays a checkpoint when ‖φ(s) − φ(checkpoint)‖² < τ²
     window: int  # any of the next `window` checkpoints may pay (1: the paper's, in order)
@@ -54,6 +56,9 @@ class Rule(NamedTuple):
     embedding: bool  # checkpoints pay (else the sparse task: goals only)
     random_start: bool  # an episode begins at a drawn maze (`start_maze`), else at maze 0
     seed: int  # of the start draws
+
+
+TAU2, WINDOW, TIME_LIMIT, GOAL_PAY, EMBEDDING, RANDOM_START, SEED = range(len(Rule._fields))
 
 
 @numba.njit(cache=True, inline="always")
@@ -74,7 +79,7 @@ def start_maze(seed, env, episode, num_mazes):
 def begin_episode(episode, i, rule, first_checkpoint):
     """Env i's next episode: its maze (0, or drawn), the pointer at that maze's first checkpoint, the
     counters zeroed. Returns the maze."""
-    m = start_maze(rule.seed, i, episode[i, EPISODES], first_checkpoint.shape[0] - 1) if rule.random_start else 0
+    m = start_maze(rule[SEED], i, episode[i, EPISODES], first_checkpoint.shape[0] - 1) if rule[RANDOM_START] else 0
     episode[i, EPISODES] += 1
     episode[i, MAZE], episode[i, POINTER], episode[i, LAST_PAID] = m, first_checkpoint[m], -1
     episode[i, IDLE] = episode[i, SOLVED] = episode[i, SOLVED_STEPS] = episode[i, PAID] = 0
@@ -107,12 +112,12 @@ def goal_reached(episode, i, maze_steps, first_checkpoint):
 
 @numba.njit(cache=True, inline="always")
 def pays(embedding, checkpoint, tau2):
-    """A state pays a checkpoint when ‖φ(s) − φ(checkpoint)‖² < τ² (float32[d] each; the squares
-    summed in float64, in order). It stops summing once past τ²: with the paper's tiny τ, at the
-    first entries."""
+    """A state pays a checkpoint when ‖φ(s) − φ(checkpoint)‖² < τ² (float32[d] each; differences and
+    squares in float32, summed in float64, in order). It stops summing once past τ²: with the
+    paper's tiny τ, at the first entries."""
     d2 = 0.0
     for c in range(embedding.shape[0]):
-        diff = np.float64(embedding[c]) - np.float64(checkpoint[c])
+        diff = embedding[c] - checkpoint[c]
         d2 += diff * diff
         if d2 >= tau2:
             return False
@@ -205,7 +210,7 @@ def settle(
                 if v == 1:
                     if not flags[GOAL, i]:
                         break
-                    r += rule.goal_pay
+                    r += rule[GOAL_PAY]
                     progress = True
                     m = goal_reached(episode, i, state[i, STEP_COUNT], first_checkpoint)
                     if m < 0:
@@ -215,25 +220,25 @@ def settle(
                     fresh += not tabulated[m]
                     k += 1
                 key = visits[i, v]
-                if not rule.embedding or key == EMPTY or episode[i, POINTER] >= num_checkpoints:
+                if not rule[EMBEDDING] or key == EMPTY or episode[i, POINTER] >= num_checkpoints:
                     continue
                 h = visits[i, 2] if v == 0 else slot(table, key)
                 if table[h] != key:  # a state that was new: encoded since, its slot changed (or the table grew)
                     h = slot(table, key)
-                p = matched(store[rows[h]], checkpoint_emb, episode[i, POINTER], rule.window, rule.tau2)
+                p = matched(store[rows[h]], checkpoint_emb, episode[i, POINTER], rule[WINDOW], rule[TAU2])
                 if p >= 0:
                     episode[i, LAST_PAID], episode[i, POINTER] = p, p + 1
                     episode[i, PAID] += 1
                     r += 1.0
                     progress = True
             episode[i, IDLE] = 0 if progress else episode[i, IDLE] + 1
-            trunc = not term and episode[i, IDLE] >= rule.time_limit
+            trunc = not term and episode[i, IDLE] >= rule[TIME_LIMIT]
         done = term or trunc
         scores[REWARD, i] = r
         endings[OUT_TERMINATED, i], endings[OUT_TRUNCATED, i], endings[OUT_ENDED, i] = term, trunc, done
         flags[RESTART, i] = done
         ends += done
-        if rule.embedding:  # a plain loop: numba's row assignment checks for overlap, far slower
+        if rule[EMBEDDING]:  # a plain loop: numba's row assignment checks for overlap, far slower
             p = episode[i, POINTER]
             for c in range(goal_obs.shape[1]):
                 goal_obs[i, c] = checkpoint_emb[p, c]
@@ -289,7 +294,7 @@ def step(
     bad, _ = step_mazes(grids, state, door_pos, actions, ended, NO_TRUNCATION, scores[REWARD], flags[:2])
     if bad >= 0:
         return bad, 0, 0, 0, 0
-    if rule.embedding:
+    if rule[EMBEDDING]:
         misses = visit(episode, flags, start, start_obs, grids, state, table, visits, miss_keys, miss_frames)
         if misses:
             return -1, misses, 0, 0, 0
