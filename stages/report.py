@@ -320,9 +320,12 @@ def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
 
 
 def experiment_tables(root: Path) -> str:
-    """Every committed experiment's runs.tsv (stages/runs.py) as mean ± std over its seeds."""
+    """Every committed experiment's runs.tsv (stages/runs.py) as mean ± std over its seeds, but the
+    unseen-maze ones (their own section, `unseen_mazes`)."""
     parts = []
     for path in sorted((root / EXPERIMENTS).glob("*/runs.tsv")):
+        if path.parent.name.startswith(UNSEEN):
+            continue
         name = path.parent.relative_to(root)
         parts.append(f"`{name}/runs.tsv` (one row per run; its README says how they were made):\n\n" + runs_table(path))
     return "\n\n".join(parts) or "_None committed._"
@@ -346,7 +349,7 @@ def runs_table(path: Path) -> str:
         if key not in stats[column]:
             return "–"
         mean, std, n = stats[column][key]
-        if column.startswith("heldout"):
+        if column in ("heldout_solved", "heldout_solved_sampled"):
             return f"{100 * mean:.0f} %" + (f" ± {100 * std:.0f}" if n > 1 else "")
         num = lambda v: f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"  # noqa: E731
         return num(mean) + (f" ± {num(std)}" if n > 1 else "")
