@@ -100,6 +100,11 @@ def unit_rows(emb: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return x / np.where(norm > 0, norm, 1)
 
 
+def unit_encoder(encoder: Encoder, centre: np.ndarray) -> Encoder:
+    """`encoder`'s embeddings less `centre`, L2-normalised (`task.embedding_norm: unit`)."""
+    return lambda frames: unit_rows(check_embeddings(encoder(frames), len(frames), "frames"), centre)
+
+
 class MazeSequenceEnv(VectorEnv):
     """`num_envs` agents, each playing the sequence; gymnasium VectorEnv, NEXT_STEP autoreset.
 
@@ -140,8 +145,7 @@ class MazeSequenceEnv(VectorEnv):
             if task.embedding_norm == "unit":
                 centre = checkpoint_emb.mean(axis=0)
                 checkpoint_emb = unit_rows(checkpoint_emb, centre)
-                encoder = (lambda raw: lambda frames: unit_rows(check_embeddings(raw(frames), len(frames),
-                           "frames"), centre))(encoder)  # fmt: skip
+                encoder = unit_encoder(encoder, centre)
             self.encoder, self.dim = encoder, checkpoint_emb.shape[1]
             if task.tau_fraction is not None:
                 if not np.isfinite(self.step_distance):
