@@ -369,15 +369,19 @@ def unseen_mazes(root: Path, out: Path) -> str:
         parts.append(
             f"`{experiment.relative_to(root)}` (its README says how the runs were made):\n\n" + runs_table(path)
         )
-        curves = curve_over_seeds(experiment, "heldout_solved")
-        lines = [
-            Series([(t, m) for t, m, _, _ in points], PALETTE[i % len(PALETTE)],
-                   band=[(t, lo, hi) for t, _, lo, hi in points], label=variant)
-            for i, ((_, _, variant), points) in enumerate(sorted(curves.items()))
-        ]  # fmt: skip
-        if lines:
-            line_panels(out / f"{name}_heldout.png", f"{name}: held-out mazes solved (deterministic) during training",
-                        [("share of held-out mazes solved", lines)], "timesteps")  # fmt: skip
+        panels = []
+        for label, column in (("most likely actions", "heldout_solved"), ("sampled actions", "heldout_solved_sampled")):
+            curves = curve_over_seeds(experiment, column)
+            lines = [
+                Series([(t, m) for t, m, _, _ in points], PALETTE[i % len(PALETTE)],
+                       band=[(t, lo, hi) for t, _, lo, hi in points], label=f"{dataset} {variant}")
+                for i, ((dataset, _, variant), points) in enumerate(sorted(curves.items()))
+            ]  # fmt: skip
+            if lines:
+                panels.append((f"share of held-out mazes solved, {label}", lines))
+        if panels:
+            line_panels(out / f"{name}_heldout.png", f"{name}: held-out mazes solved during training", panels,
+                        "timesteps")  # fmt: skip
             parts.append(f"![{name}: held-out mazes solved against timesteps](report/{name}_heldout.png)")
         rows = [r for r in read_runs(path) if r.get("heldout_solved") is not None]
         if rows:

@@ -137,6 +137,6 @@ def test_the_agent_logs_its_held_out_share(tiny8, tmp_path):
                   pairs=PAIRS)  # fmt: skip
     assert m["task"]["training_mazes"] == 3
     rows = [line.split("\t") for line in (tmp_path / "rep/curves.tsv").read_text().splitlines()]
-    col = rows[0].index("heldout_solved")
-    shares = [float(r[col]) for r in rows[1:]]
-    assert len(shares) == 2 and all(s in (0.0, 0.5, 1.0) for s in shares)  # every rollout (heldout_every 1)
+    for column in ("heldout_solved", "heldout_solved_sampled"):
+        shares = [float(r[rows[0].index(column)]) for r in rows[1:]]
+        assert len(shares) == 2 and all(s in (0.0, 0.5, 1.0) for s in shares)  # every rollout (heldout_every 1)

@@ -51,11 +51,11 @@ from stages.task.rewards import reward_encoder, reward_parser, task_env
 #: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
 #: the first): steps per solved maze (Figures 8-10), the highest checkpoint crossed (Figure 11: from
 #: maze 0, so empty under random starts), the checkpoints an episode was paid on average;
-#: heldout_solved, every `agent.heldout_every` rollouts and at the last, the share of held-out mazes the
-#: deterministic policy solves (`HeldoutCheck`).
+#: heldout_solved and heldout_solved_sampled, every `agent.heldout_every` rollouts and at the last, the
+#: share of held-out mazes the policy solves with its most likely and with sampled actions (`HeldoutCheck`).
 CURVE_COLUMNS = (
     "timesteps", "episodes", "mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return",
-    "checkpoints_paid", "heldout_solved", "steps_per_second",
+    "checkpoints_paid", "heldout_solved", "heldout_solved_sampled", "steps_per_second",
 )  # fmt: skip
 WINDOW = 16
 
@@ -89,10 +89,11 @@ def make_env(
 
 
 class HeldoutCheck:
-    """The policy played deterministically on the first `count` test-split mazes, each a sequence of its
-    own paid at its own checkpoints (evaluate's `heldout` condition): the share it solves."""
+    """The policy played on the first `count` test-split mazes, each a sequence of its own paid at its
+    own checkpoints (evaluate's `heldout` condition), once with its most likely actions and once
+    sampling them (the sampler's stream: `seed`): the shares it solves."""
 
-    def __init__(self, dataset, reward, checkpoint_every, task, pairs, demos_dir, encoder_path, count: int):
+    def __init__(self, dataset, reward, checkpoint_every, task, pairs, demos_dir, encoder_path, count: int, seed=0):
         frames, mazes = read_frames(Path(demos_dir) / "frames.parquet"), read_mazes(Path(demos_dir) / "mazes.parquet")
         try:
             ids, _ = heldout_ids(mazes, len(frames), pairs, count, checkpoint_every)
@@ -101,14 +102,17 @@ class HeldoutCheck:
             ids = []
         encoder = reward_encoder(dataset, reward, encoder_path)
         self.condition = sequences_condition(
-            "heldout", frames, mazes, [[m] for m in ids], dataset, checkpoint_every, task, encoder, [-1],
+            "heldout", frames, mazes, [[m] for m in ids], dataset, checkpoint_every, task, encoder, [-1, seed],
             where=str(demos_dir),
         )  # fmt: skip
 
-    def __call__(self, model: PPO) -> float | None:
+    def __call__(self, model: PPO) -> tuple[float | None, float | None]:
+        """(deterministic share, sampled share); None, None without held-out mazes."""
         if not self.condition.envs:
-            return None
-        return run_figures(play(self.condition, ppo_policy(model, self.condition)))["solved_fraction"]
+            return None, None
+        episodes = play(self.condition, ppo_policy(model, self.condition))
+        share = lambda sampled: run_figures([e for e in episodes if (e.seed >= 0) == sampled])["solved_fraction"]  # noqa: E731
+        return share(False), share(True)
 
 
 def update_threads(params: AgentParams) -> int:
@@ -188,7 +192,7 @@ class TrainingLog(PhaseTimer):
     def __init__(
         self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1,
         returns: np.ndarray | None = None, recent: list[tuple[int, int, float, float, int]] = (),
-        heldout: Callable[[PPO], float | None] | None = None, heldout_every: int = 0, from_maze_0: bool = True,
+        heldout: Callable[[PPO], tuple] | None = None, heldout_every: int = 0, from_maze_0: bool = True,
     ):  # fmt: skip
         super().__init__(update_threads)
         self.from_maze_0 = from_maze_0  # episodes begin at maze 0: their max checkpoint is Figure 11's
@@ -233,11 +237,11 @@ class TrainingLog(PhaseTimer):
         row.update(window_stats(list(self.recent)))
         if not self.from_maze_0:
             row["max_checkpoint"] = None  # an index into the video from wherever the episode began
-        row["heldout_solved"] = None
+        row["heldout_solved"] = row["heldout_solved_sampled"] = None
         due = (len(self.rows) + 1) % max(self.heldout_every, 1) == 0 or self.num_timesteps >= self.total
         if self.heldout is not None and self.heldout_every and due:
             t = time.perf_counter()
-            row["heldout_solved"] = self.heldout(self.model)
+            row["heldout_solved"], row["heldout_solved_sampled"] = self.heldout(self.model)
             spent = time.perf_counter() - t  # kept out of the update's seconds and the next rate
             self.heldout_seconds += spent
             self._update_start += spent
@@ -369,7 +373,15 @@ def run_agent(
         heldout = None
         if params.heldout_every:
             heldout = HeldoutCheck(
-                dataset, reward, checkpoint_every, task, pairs, demos_dir, encoder_path, params.heldout_mazes
+                dataset,
+                reward,
+                checkpoint_every,
+                task,
+                pairs,
+                demos_dir,
+                encoder_path,
+                params.heldout_mazes,
+                params.seed,
             )
         log = TrainingLog(
             rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
