@@ -12,7 +12,9 @@ BENCHMARKS = ("demos", "pairs", "env", "encoder", "ppo")
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m stages.bench", description=DOC, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("name", choices=sorted(BENCHMARKS))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--mazes", type=int, default=1000, help="demos: mazes per run")
