@@ -60,6 +60,12 @@ def _read(path: Path) -> dict:
         raise BadFileError(f"{path}: not a readable JSON file ({e})") from None
 
 
+def from_maze_0(agent: dict) -> bool:
+    """Did the run's episodes begin at maze 0 (its agent metrics)? Only then is its training max
+    checkpoint Figure 11's figure; under random starts it is an index from wherever an episode began."""
+    return agent.get("task", {}).get("start", "first") == "first"
+
+
 def run_row(folder: Path) -> dict:
     """One run folder's row (None where its figure does not exist, e.g. before evaluation)."""
     run = _read(folder / "run.json")
@@ -72,11 +78,11 @@ def run_row(folder: Path) -> dict:
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}
-    from_maze_0 = agent.get("task", {}).get("start", "first") == "first"  # else not Figure 11's figure
+    figure11 = from_maze_0(agent)
     row.update(
         timesteps=agent["timesteps"],
-        max_checkpoint_best=agent["best"]["max_checkpoint"] if from_maze_0 else None,
-        max_checkpoint_final=agent["final"]["max_checkpoint"] if from_maze_0 else None,
+        max_checkpoint_best=agent["best"]["max_checkpoint"] if figure11 else None,
+        max_checkpoint_final=agent["final"]["max_checkpoint"] if figure11 else None,
         steps_per_maze_final=agent["final"]["mean_steps_per_maze"],
         expert_steps_per_maze=agent["expert_steps_per_maze"]["first_mazes"],
         train_mazes_solved=ev["train"]["deterministic"]["mazes_solved"] if ev else None,
@@ -167,9 +173,8 @@ def comparison_png(experiment: Path, path: Path) -> None:
     for i, p in enumerate(sorted(Path(experiment).rglob("run.json"))):
         run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
         label = f"{run['variant']} {run['seed']}"  # the title says the experiment
-        agent = _read(p.parent / "agent/metrics.json")
-        from_maze_0 = agent.get("task", {}).get("start", "first") == "first"
-        runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves), from_maze_0))
+        figure11 = from_maze_0(_read(p.parent / "agent/metrics.json"))
+        runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves), figure11))
 
     def lines(column, by_time=False):
         """A line per run that logged `column` (the max checkpoint only of runs from maze 0)."""
@@ -179,8 +184,8 @@ def comparison_png(experiment: Path, path: Path) -> None:
                 color,
                 label=label,
             )  # fmt: skip
-            for label, color, c, ts, from_maze_0 in runs
-            if from_maze_0 or column != "max_checkpoint"
+            for label, color, c, ts, figure11 in runs
+            if figure11 or column != "max_checkpoint"
         ]
 
     name = Path(experiment).name
