@@ -76,6 +76,7 @@ stages:
         - stages/encoders/data.py
         - stages/encoders/files.py
         - stages/encoders/report.py
+        - stages/plots.py
         - stages/records.py
         - data/demos/${key}/frames.parquet
         - data/pairs/${key}
@@ -115,6 +116,7 @@ stages:
         - stages/encoders/data.py
         - stages/encoders/files.py
         - stages/encoders/report.py
+        - stages/plots.py
         - stages/records.py
         - stages/world/render.py
         - data/demos/${key}/frames.parquet

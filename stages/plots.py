@@ -1,61 +1,173 @@
-"""Small line plots as PNG (PIL only: the project draws a few curves, no plotting library needed)."""
+"""The project's figures, drawn with matplotlib (Agg, no pyplot state) and saved byte-identically on a
+rerun: matplotlib's default style whatever the user's matplotlibrc, and no version or date in the PNG.
+Each function saves its figure and returns it (tests read its axes)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
+
+import matplotlib.style
+import numpy as np
+from matplotlib.figure import Figure
 
 from stages.atomic import atomic_path
 
-BLUE, ORANGE, GREEN, RED = (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40)
+#: matplotlib's own ten colours, in its order (the first four named for the figures that pick them).
+PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+           "#bcbd22", "#17becf")  # fmt: skip
+BLUE, ORANGE, GREEN, RED = PALETTE[:4]
+WIDTH = 8.0  # inches at 100 dpi: 800 px, a README's column
+METADATA = {"Software": None}  # PNG text chunks: none (matplotlib would write its version)
 
 
 @dataclass
 class Series:
-    """One line: (x, y) points; `band`, optional (x, low, high) points shaded around it; `label`, its
-    name in the panel's legend (none drawn when no line of a panel has one)."""
+    """One line: (x, y) points; `band`, optional (x, low, high) points shaded around it (e.g. the range
+    over seeds); `label`, its name in the panel's legend; `dashed` for a reference, not a measurement."""
 
     points: list[tuple[float, float]]
-    color: tuple[int, int, int] = BLUE
+    color: str = BLUE
     band: list[tuple[float, float, float]] = field(default_factory=list)
     label: str = ""
+    dashed: bool = False
+
+
+class Reference(NamedTuple):
+    """A horizontal dashed line at `y`: a value to compare against (e.g. the paper's)."""
+
+    y: float
+    label: str
+    color: str = "#555555"
+
+
+class Panel(NamedTuple):
+    """One axes of a stacked figure: its y label, its lines, and optional reference lines."""
+
+    y_label: str
+    lines: list[Series]
+    references: tuple[Reference, ...] = ()
+
+
+def new_figure(height: float, width: float = WIDTH) -> Figure:
+    """A figure in matplotlib's default style (a user's matplotlibrc changes nothing we write)."""
+    with matplotlib.style.context("default"):
+        return Figure(figsize=(width, height), dpi=100, layout="constrained")
+
+
+def save(fig: Figure, path: Path) -> None:
+    """The figure as PNG at `path`, written atomically."""
+    with matplotlib.style.context("default"), atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", metadata=METADATA)
 
 
 def line_panels(
-    path: Path, title: str, panels: list[tuple[str, list[Series]]], x_label: str, x_max: float | None = None
-) -> None:
-    """Panels stacked, one per (label, series); each scaled to its own maximum (y from 0, x from 0 to
-    `x_max`, by default the largest x)."""
-    from PIL import Image, ImageDraw, ImageFont
+    path: Path, title: str, panels: list[Panel | tuple], x_label: str, x_max: float | None = None,
+    log_x: bool = False,
+) -> Figure:  # fmt: skip
+    """Panels stacked over one shared x axis (from 0, or log-scaled, to `x_max` or the largest x), one
+    per `Panel` (or (y_label, lines) pair), each with its own y scale from 0."""
+    panels = [Panel(*p) for p in panels]
+    with matplotlib.style.context("default"):
+        fig = new_figure(0.6 + 2.4 * len(panels))
+        axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+        fig.suptitle(title)
+        for ax, panel in zip(axes, panels):
+            for s in panel.lines:
+                if len(s.band) > 1:
+                    x, lo, hi = np.asarray(s.band, dtype=float).T
+                    ax.fill_between(x, lo, hi, color=s.color, alpha=0.2, linewidth=0)
+                if s.points:
+                    x, y = np.asarray(s.points, dtype=float).T
+                    ax.plot(x, y, color=s.color, label=s.label or None, linestyle="--" if s.dashed else "-",
+                            marker="o" if len(x) == 1 else None)  # fmt: skip
+            for ref in panel.references:
+                ax.axhline(ref.y, color=ref.color, linestyle="--", linewidth=1, label=ref.label)
+            ax.set_ylabel(panel.y_label)
+            ax.set_ylim(bottom=0)
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelbottom=True)  # each panel's x values readable on it
+            if any(s.label for s in panel.lines) or panel.references:
+                ax.legend(fontsize="small", loc="best")
+        if log_x:
+            axes[-1].set_xscale("log")
+        else:
+            axes[-1].set_xlim(0, x_max)
+        if x_max is not None and log_x:
+            axes[-1].set_xlim(right=x_max)
+        axes[-1].set_xlabel(x_label)
+        save(fig, path)
+    return fig
 
-    w, h, pad = 640, 220, 44
-    img = Image.new("RGB", (w, len(panels) * h + 24), "white")
-    draw, font = ImageDraw.Draw(img), ImageFont.load_default()
-    draw.text((8, 4), title, fill="black", font=font)
-    top_x = x_max or max((x for _, lines in panels for s in lines for x, _ in s.points), default=1)
-    for k, (label, lines) in enumerate(panels):
-        y0 = 24 + k * h
-        ys = [v for s in lines for _, v in s.points] + [hi for s in lines for _, _, hi in s.band]
-        top_y = max(ys, default=1) or 1
-        box = (pad, y0 + 16, w - 12, y0 + h - 24)
-        draw.rectangle(box, outline="black")
-        draw.text((pad, y0 + 2), f"{label} (max {top_y:g})", fill="black", font=font)
-        draw.text((w - 120, y0 + h - 20), f"{x_label} (to {top_x:,})", fill="black", font=font)
 
-        def at(x, v, box=box, top_y=top_y):
-            return box[0] + (box[2] - box[0]) * x / top_x, box[3] - (box[3] - box[1]) * v / top_y
+def matrix_png(path: Path, matrix: np.ndarray, labels: list[str], title: str, x_label: str, y_label: str) -> Figure:
+    """A count matrix shaded by row share, each cell printed as share and count (a confusion matrix)."""
+    share = matrix / np.maximum(matrix.sum(1, keepdims=True), 1)
+    with matplotlib.style.context("default"):
+        fig = new_figure(5.2, 6.4)
+        ax = fig.subplots()
+        image = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+        k = len(labels)
+        for i in range(k):
+            for j in range(k):
+                ink = "white" if share[i, j] > 0.5 else "black"
+                ax.text(j, i, f"{share[i, j]:.1%}\n{matrix[i, j]:,}", ha="center", va="center", color=ink,
+                        fontsize="small")  # fmt: skip
+        ax.set_xticks(range(k), labels)
+        ax.set_yticks(range(k), labels)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.set_title(title)
+        fig.colorbar(image, ax=ax, label="share of the row")
+        save(fig, path)
+    return fig
 
-        for s in lines:
-            if len(s.band) > 1:
-                light = tuple(int(c + (255 - c) * 0.75) for c in s.color)
-                outline = [at(x, hi) for x, _, hi in s.band] + [at(x, lo) for x, lo, _ in reversed(s.band)]
-                draw.polygon(outline, fill=light)
-            xy = [at(x, v) for x, v in s.points]
-            if len(xy) > 1:
-                draw.line(xy, fill=s.color, width=2)
-        for j, s in enumerate(s for s in lines if s.label):  # the legend, on the label's row
-            x = w - 12 - 130 * (len([s for s in lines if s.label]) - j)
-            draw.line([(x, y0 + 8), (x + 16, y0 + 8)], fill=s.color, width=3)
-            draw.text((x + 20, y0 + 2), s.label, fill="black", font=font)
-    with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG")
+
+def image_rows(path: Path, title: str, rows: list[tuple[str, list[np.ndarray]]], cells: int) -> Figure:
+    """Rows of RGB pictures of `cells`×`cells` grids (e.g. frames and their reconstructions), each row
+    named on its first picture, cell coordinates on the axes."""
+    n = max(len(images) for _, images in rows)
+    with matplotlib.style.context("default"):
+        fig = new_figure(0.5 + 1.4 * len(rows), max(1.4 * n, 4.0))
+        axes = fig.subplots(len(rows), n, squeeze=False)
+        fig.suptitle(title)
+        ticks = [0, cells // 2, cells]
+        for r, (label, images) in enumerate(rows):
+            for c in range(n):
+                ax = axes[r, c]
+                if c >= len(images):
+                    ax.set_axis_off()
+                    continue
+                ax.imshow(images[c], extent=(0, cells, cells, 0), interpolation="nearest")
+                ax.set_xticks(ticks)
+                ax.set_yticks(ticks)
+                ax.tick_params(labelsize="x-small")
+                if c == 0:
+                    ax.set_ylabel(label)
+        fig.supxlabel("cell column (rows: cell row)", fontsize="small")
+        save(fig, path)
+    return fig
+
+
+def trajectories_png(
+    path: Path, title: str, paths: list[np.ndarray], x_label: str, y_label: str, colour_label: str
+) -> Figure:
+    """2-D paths (float[n_i, 2] each): a grey line per path, its points coloured by their position along
+    it (0 at the start, 1 at the end) with a colour bar."""
+    with matplotlib.style.context("default"):
+        fig = new_figure(6.0, 7.2)
+        ax = fig.subplots()
+        points = None
+        for xy in paths:
+            ax.plot(xy[:, 0], xy[:, 1], color="#a0a0a0", linewidth=0.8, zorder=1)
+            t = np.linspace(0, 1, len(xy)) if len(xy) > 1 else np.zeros(1)
+            points = ax.scatter(xy[:, 0], xy[:, 1], c=t, cmap="coolwarm", vmin=0, vmax=1, s=14, zorder=2)
+        if points is not None:
+            fig.colorbar(points, ax=ax, label=colour_label)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        save(fig, path)
+    return fig

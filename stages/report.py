@@ -21,8 +21,8 @@ from stages.errors import run_cli
 from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
-from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
-from stages.runs import PALETTE, curve_over_seeds, read_runs, read_tsv, summarise
+from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Series, line_panels
+from stages.runs import curve_over_seeds, read_runs, read_tsv, summarise
 
 #: Each reward's label and colour: the baseline, then each encoder that pays (encoders/kinds.py).
 REWARDS = {"sparse": ("RL (sparse)", GREEN)} | {

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
-from stages.plots import Series, line_panels
+from stages.plots import PALETTE, Series, line_panels
 
 COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
@@ -149,11 +149,6 @@ def curve_over_seeds(experiment: Path, column: str) -> dict[tuple, list[tuple[in
         if common:
             out[key] = [(t, statistics.mean(v := [r[t] for r in runs]), min(v), max(v)) for t in common]
     return out
-
-
-#: Line colours of the comparison figure, one per run (cycled).
-PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-           (227, 119, 194), (127, 127, 127))  # fmt: skip
 
 
 def wall_seconds(curves: list[dict]) -> list[float]:

@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stages.atomic import atomic_path
 from stages.encoders.data import EncoderData, load_encoder_data
 from stages.encoders.kinds import build_network
 from stages.encoders.networks import CHANNEL_NAMES, PAPER_CODE_DIFFERENCES, NetConfig, vae_loss
@@ -31,6 +30,7 @@ from stages.encoders.train import Runtime, fit, resolve_runtime, resume_path, ru
 from stages.errors import run_cli
 from stages.params import DatasetParams, VaeParams, load_params, stage_parser
 from stages.paths import DatasetPaths
+from stages.plots import image_rows
 from stages.world.maze import OBJ_AGENT
 
 EVAL_SEED = 12345  # the posterior samples of evaluation: fixed, so scores are reproducible
@@ -114,10 +114,8 @@ class FrameObjective:
         return -metrics["loss"]
 
 
-def reconstruction_png(path: Path, model, objective: FrameObjective, n: int = 8, tile_px: int = 8) -> None:
+def reconstruction_png(path: Path, model, objective: FrameObjective, title: str, n: int = 8, tile_px: int = 8) -> None:
     """Top row: n test frames; bottom row: the decoding of their latent means."""
-    from PIL import Image
-
     from stages.world.render import render_frames
 
     frames = objective.splits["test"]
@@ -126,10 +124,8 @@ def reconstruction_png(path: Path, model, objective: FrameObjective, n: int = 8,
     with torch.inference_mode():
         logits = model.decode(model.embed(x))
     recon = torch.stack([lg.argmax(1) for lg in logits], -1).to(torch.uint8)
-    top, bottom = (render_frames(t.cpu().numpy(), tile_px) for t in (x, recon))
-    grid = np.concatenate([np.concatenate(list(top), 1), np.concatenate(list(bottom), 1)], 0)
-    with atomic_path(path) as tmp:
-        Image.fromarray(grid).save(tmp, format="PNG")
+    top, bottom = (list(render_frames(t.cpu().numpy(), tile_px)) for t in (x, recon))
+    image_rows(path, title, [("test frame", top), ("decoded", bottom)], cells=x.shape[1])
 
 
 def run_vae(
@@ -201,7 +197,8 @@ def run_vae(
         },
     }
     info = {"dataset": dataset.model_dump(), "params": params.model_dump(), "best_epoch": state.best_epoch}
-    picture = lambda folder: reconstruction_png(folder / "reconstructions.png", model, objective)  # noqa: E731
+    title = f"VAE test frames and their decodings, {dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}"
+    picture = lambda folder: reconstruction_png(folder / "reconstructions.png", model, objective, title)  # noqa: E731
     write_stage_outputs(out_path, model, cfg, info, report_dir, state.history, metrics, resume, picture)
     return metrics
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from stages.atomic import atomic_path, write_json
 from stages.encoders.files import save_encoder
+from stages.plots import matrix_png
 
 CURVE_COLUMNS = ("epoch", "train_loss", "train_acc", "val_loss", "val_acc")
 
@@ -28,30 +29,8 @@ def confusion(y_true: np.ndarray, y_pred: np.ndarray, k: int) -> np.ndarray:
 
 
 def confusion_png(path: Path, matrix: np.ndarray, labels: list[str], title: str) -> None:
-    """The confusion matrix as a picture: cells shaded by row share, with the share printed."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    k = len(labels)
-    cell, left, top = 72, 56, 56  # pixels: a cell, the row-label margin, the title and column labels
-    img = Image.new("RGB", (left + k * cell + 8, top + k * cell + 8), "white")
-    draw = ImageDraw.Draw(img)
-    font = ImageFont.load_default()
-    share = matrix / np.maximum(matrix.sum(1, keepdims=True), 1)
-    draw.text((8, 6), title, fill="black", font=font)
-    draw.text((left, 22), "predicted bucket ->", fill="black", font=font)
-    draw.text((4, 22), "true", fill="black", font=font)
-    for i in range(k):
-        draw.text((left + i * cell + cell // 3, top - 16), labels[i], fill="black", font=font)
-        draw.text((8, top + i * cell + cell // 3), labels[i], fill="black", font=font)
-        for j in range(k):
-            x0, y0 = left + j * cell, top + i * cell
-            shade = int(255 * (1 - share[i, j]))
-            draw.rectangle([x0, y0, x0 + cell - 2, y0 + cell - 2], fill=(shade, shade, 255))
-            ink = "white" if share[i, j] > 0.5 else "black"
-            draw.text((x0 + 10, y0 + cell // 3), f"{share[i, j]:.1%}", fill=ink, font=font)
-            draw.text((x0 + 10, y0 + cell // 3 + 14), f"{matrix[i, j]}", fill=ink, font=font)
-    with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG")
+    """The confusion matrix as a picture: cells shaded by row share, with the share and count printed."""
+    matrix_png(path, matrix, labels, title, "predicted bucket", "true bucket")
 
 
 def write_stage_outputs(
