@@ -24,19 +24,31 @@ def draw_all(tmp_path):
              Series([(0, 0), (100, 1)], ORANGE, label="vae")]  # fmt: skip
     return {
         "line_panels": line_panels(
-            tmp_path / "lines.png", "Figure 11: 16x16", [Panel("max checkpoint", lines, (Reference(80, "paper"),)),
-                                                         ("solved", [Series([(0, 0), (100, 4)])])], "timesteps",
-        ),  # fmt: skip
-        "log_x": line_panels(tmp_path / "log.png", "log", [("y", [Series([(1, 1), (10, 2), (100, 3)])])], "x", log_x=True),
-        "matrix_png": matrix_png(tmp_path / "m.png", np.array([[5, 1], [2, 7]]), ["0", "1"], "confusion", "pred", "true"),
+            tmp_path / "lines.png",
+            "Figure 11: 16x16",
+            [Panel("max checkpoint", lines, (Reference(80, "paper"),)), ("solved", [Series([(0, 0), (100, 4)])])],
+            "timesteps",
+        ),
+        "log_x": line_panels(
+            tmp_path / "log.png", "log", [("y", [Series([(1, 1), (10, 2), (100, 3)])])], "x", log_x=True
+        ),
+        "matrix_png": matrix_png(
+            tmp_path / "m.png", np.array([[5, 1], [2, 7]]), ["0", "1"], "confusion", "pred", "true"
+        ),
         "image_rows": image_rows(
-            tmp_path / "img.png", "frames", [("frame", [np.zeros((16, 16, 3), np.uint8)] * 3),
-                                             ("decoded", [np.full((16, 16, 3), 200, np.uint8)] * 2)], cells=2,
-        ),  # fmt: skip
+            tmp_path / "img.png",
+            "frames",
+            [("frame", [np.zeros((16, 16, 3), np.uint8)] * 3), ("decoded", [np.full((16, 16, 3), 200, np.uint8)] * 2)],
+            cells=2,
+        ),
         "trajectories_png": trajectories_png(
-            tmp_path / "t.png", "PCA", [np.random.default_rng(0).normal(size=(9, 2)), np.ones((1, 2))],
-            "PC 1", "PC 2", "time within the maze",
-        ),  # fmt: skip
+            tmp_path / "t.png",
+            "PCA",
+            [np.random.default_rng(0).normal(size=(9, 2)), np.ones((1, 2))],
+            "PC 1",
+            "PC 2",
+            "time within the maze",
+        ),
     }
 
 
@@ -56,8 +68,9 @@ def test_every_figure_has_ticks_and_labels_on_both_axes(tmp_path):
 
 
 def test_the_same_figure_is_the_same_bytes_in_another_process(tmp_path):
-    draw_all(tmp_path / "a")  # noqa: the paths are what matters
-    code = "import sys; from pathlib import Path; sys.path.insert(0, '.'); import tests.test_plots as t; t.draw_all(Path(sys.argv[1]))"
+    draw_all(tmp_path / "a")
+    code = "import sys; from pathlib import Path; sys.path.insert(0, '.'); import tests.test_plots as t; "
+    code += "t.draw_all(Path(sys.argv[1]))"
     (tmp_path / "b").mkdir()
     subprocess.run([sys.executable, "-c", code, str(tmp_path / "b")], check=True)
     for png in sorted((tmp_path / "a").iterdir()):
