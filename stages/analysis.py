@@ -17,13 +17,16 @@ observation: the W·W·3 encoded grid as a float vector), on `mazes` mazes drawn
   `pairs` pairs of frames of one drawn maze at any difference, beyond what the TDC was trained
   on. On each set's same-maze pairs also against the expert's BFS distance between the two
   states (the ground truth "bfs" names; on the action-optimal video it equals b − a).
+- Both on each representation as it is and `<kind>_centred`: less its mean over the split's
+  drawn mazes' frames before the cosine, as the paper's public embedding network mean-centres
+  and L2-normalises φ (normalising alone leaves the cosine unchanged; centring does not).
 
     python -m stages.analysis maze16_10k          # what `dvc repro` runs
 
 Writes `reports/analysis/<dataset>/`: metrics.json; distance_vs_time.tsv and .png (within-maze
-cosine distance against time difference, mean ± std per difference, test mazes); pca.png (a 2-D
-PCA of the TDC embeddings of a few test mazes' frames, each maze's trajectory a line from blue at
-its start to red at its goal).
+cosine distance against time difference, mean ± std per difference, test mazes, raw and centred);
+pca.png (a 2-D PCA of the TDC embeddings of a few test mazes' frames, each maze's trajectory a
+line, its points coloured from its start to its goal).
 """
 
 from __future__ import annotations
@@ -42,10 +45,12 @@ from stages.errors import run_cli
 from stages.expert.oracle import FrameFacts, maze_facts, within_maze_distance
 from stages.params import AnalysisParams, DatasetParams, load_params, stage_parser
 from stages.paths import DatasetPaths
-from stages.plots import BLUE, GREEN, ORANGE, Series, line_panels
+from stages.plots import BLUE, GREEN, ORANGE, Panel, Series, line_panels, trajectories_png
 from stages.records import Frames, read_frames, read_mazes, read_pairs
 
-REPRESENTATIONS = (*KINDS, "raw")  # every encoder's embedding, and the frame's own pixels
+BASE = (*KINDS, "raw")  # every encoder's embedding, and the frame's own pixels
+CENTRED = "_centred"
+REPRESENTATIONS = (*BASE, *(kind + CENTRED for kind in BASE))  # each as it is, and less its mean
 
 
 def unit_rows(z: np.ndarray) -> np.ndarray:
@@ -86,13 +91,18 @@ def correlations(distance: np.ndarray, truth: np.ndarray) -> dict:
 
 
 class Embedded:
-    """Each representation of a set of frames, computed once; rows looked up by frame index."""
+    """Each representation of a set of frames, computed once; rows looked up by frame index. The
+    centred ones are less their mean over the frames `centre_on`."""
 
-    def __init__(self, frames: Frames, index: np.ndarray, encoders: dict[str, Encoder]):
+    def __init__(self, frames: Frames, index: np.ndarray, encoders: dict[str, Encoder], centre_on: np.ndarray):
         self.index = np.unique(index)
         obs = frames.obs[self.index]
         self.z = {kind: enc(obs) for kind, enc in encoders.items()}
         self.z["raw"] = obs.reshape(len(obs), -1).astype(np.float32)
+        centre_rows = np.searchsorted(self.index, np.unique(centre_on))
+        for kind in BASE:
+            z = self.z[kind].astype(np.float64)
+            self.z[kind + CENTRED] = z - z[centre_rows].mean(axis=0)
         self.unit = {kind: unit_rows(z) for kind, z in self.z.items()}
 
     def rows(self, kind: str, frames: np.ndarray, unit: bool = False) -> np.ndarray:
@@ -140,7 +150,7 @@ def analyse_split(
     a_in, b_in = first_frame[m] + ab[:, 0], first_frame[m] + ab[:, 1]
     a_task, b_task = task_pairs
     maze_frames = np.concatenate([np.arange(first_frame[i], first_frame[i] + lengths[i]) for i in mazes])
-    emb = Embedded(frames, np.concatenate([maze_frames, a_in, b_in, a_task, b_task]), encoders)
+    emb = Embedded(frames, np.concatenate([maze_frames, a_in, b_in, a_task, b_task]), encoders, maze_frames)
 
     k = {kind: {"cosine": [], "euclidean": [], "cosine_any_order": []} for kind in REPRESENTATIONS}
     for i in mazes:
@@ -209,18 +219,10 @@ def run_analysis(
     with atomic_path(report_dir / "distance_vs_time.tsv") as tmp:
         table.to_csv(tmp, sep="\t", index=False, float_format="%.6g")
     name = f"{dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}"
-    panels = [
-        (f"{kind} cosine distance, mean +- std", [Series(
-            list(zip(table.dt, table[f"{kind}_mean"])), color,
-            list(zip(table.dt, (table[f"{kind}_mean"] - table[f"{kind}_std"]).clip(lower=0),
-                     table[f"{kind}_mean"] + table[f"{kind}_std"])),
-        )])
-        for kind, color in zip(REPRESENTATIONS, (BLUE, ORANGE, GREEN))
-    ]  # fmt: skip
-    line_panels(
-        report_dir / "distance_vs_time.png", f"{name}: test mazes, frames of one maze", panels, "time difference"
+    distance_figure(
+        report_dir / "distance_vs_time.png", table, metrics, f"Table 2, {name}: test mazes, frames of one maze"
     )
-    pca_png(report_dir / "pca.png", emb, frames, first_frame, lengths, pca_mazes, f"{name}: TDC embeddings, PCA")
+    pca_png(report_dir / "pca.png", emb, first_frame, lengths, pca_mazes, f"{name}: TDC embeddings of test mazes, PCA")
     write_json(report_dir / "metrics.json", metrics)
     return metrics
 
@@ -238,32 +240,43 @@ def distance_by_time(emb: Embedded, a: np.ndarray, b: np.ndarray) -> pd.DataFram
     return out
 
 
-def pca_png(path: Path, emb: Embedded, frames, first_frame, lengths, mazes, title: str) -> None:
-    """The first two principal components of the TDC embeddings of `mazes`' frames; a line per maze."""
-    from PIL import Image, ImageDraw, ImageFont
+#: The paper's Table 2 ρ for each representation it reports.
+PAPER_RHO = {"tdc": "rho_emb", "raw": "rho_raw"}
 
+
+def distance_figure(path: Path, table: pd.DataFrame, metrics: dict, title: str) -> None:
+    """Cosine distance against time difference, a panel per representation: as it is (mean ± std) and
+    centred (dashed), each labelled with its ρ on these pairs and the paper's."""
+    rho = metrics["test"]["rho"]["within_maze"]
+    panels = []
+    for kind, color in zip(BASE, (BLUE, ORANGE, GREEN)):
+        mean, std = table[f"{kind}_mean"], table[f"{kind}_std"]
+        paper_rho = metrics["paper_table2"].get(PAPER_RHO.get(kind))
+        theirs = f"; the paper's ρ {paper_rho}" if paper_rho is not None else ""
+        lines = [
+            Series(list(zip(table.dt, mean)), color, list(zip(table.dt, (mean - std).clip(lower=0), mean + std)),
+                   f"as it is, mean ± std (ρ {fmt_rho(rho[kind]['pearson_dt'])}{theirs})"),
+            Series(list(zip(table.dt, table[f"{kind}{CENTRED}_mean"])), color,
+                   label=f"centred (ρ {fmt_rho(rho[kind + CENTRED]['pearson_dt'])})", dashed=True),
+        ]  # fmt: skip
+        panels.append(Panel(f"{KINDS[kind].label if kind in KINDS else 'raw'} cosine distance", lines))
+    line_panels(path, title, panels, "time difference (frames)")
+
+
+def fmt_rho(v: float | None) -> str:
+    return "–" if v is None else f"{v:.3f}"
+
+
+def pca_png(path: Path, emb: Embedded, first_frame, lengths, mazes, title: str) -> None:
+    """The first two principal components of the TDC embeddings of `mazes`' frames; a path per maze."""
     per_maze = [np.arange(first_frame[m], first_frame[m] + lengths[m]) for m in mazes]
     z = emb.rows("tdc", np.concatenate(per_maze)).astype(np.float64)
     z -= z.mean(0)
     _, _, vt = np.linalg.svd(z, full_matrices=False)
     xy = z @ vt[:2].T
-    size, pad = 480, 24
-    lo, hi = xy.min(0), xy.max(0)
-    scale = (size - 2 * pad) / np.maximum(hi - lo, 1e-9)
-    px = pad + (xy - lo) * scale
-    img = Image.new("RGB", (size, size + 20), "white")
-    draw = ImageDraw.Draw(img)
-    draw.text((8, 4), title, fill="black", font=ImageFont.load_default())
-    start = 0
-    for f in per_maze:
-        pts = [(float(x), float(y) + 20) for x, y in px[start : start + len(f)]]
-        start += len(f)
-        draw.line(pts, fill=(160, 160, 160), width=1)
-        for t, (x, y) in enumerate(pts):
-            s = t / max(len(pts) - 1, 1)  # blue at the maze's start, red at its goal
-            draw.ellipse([x - 3, y - 3, x + 3, y + 3], fill=(int(255 * s), 40, int(255 * (1 - s))))
-    with atomic_path(path) as tmp:
-        img.save(tmp, format="PNG")
+    paths = np.split(xy, np.cumsum([len(f) for f in per_maze])[:-1])
+    trajectories_png(path, title, paths, "principal component 1", "principal component 2",
+                     "time within the maze (0: start, 1: goal)")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from tiny import write_demos, write_encoder
 
-from stages.analysis import correlations, distance_matrices, run_analysis, triangle_fraction
+from stages.analysis import REPRESENTATIONS, correlations, distance_matrices, run_analysis, triangle_fraction
 from stages.encoders import EncoderFileError
 from stages.pairs import run_pairs
 from stages.params import AnalysisParams, DatasetParams, PairsParams, SplitSizes
@@ -82,7 +82,8 @@ def test_a_tiny_run_writes_every_figure_and_repeats_itself(world, tmp_path):
     for split in ("test", "train"):
         s = m[split]
         assert s["mazes"] == 3
-        for kind in ("tdc", "vae", "raw"):
+        assert set(s["k"]) == set(REPRESENTATIONS) == {"tdc", "vae", "raw", "tdc_centred", "vae_centred", "raw_centred"}
+        for kind in REPRESENTATIONS:
             assert s["k"][kind]["euclidean"] == 1.0 and 0 < s["k"][kind]["cosine"] <= 1
             for pair_set in ("pair_task", "within_maze"):
                 assert -1 <= s["rho"][pair_set][kind]["pearson_dt"] <= 1
@@ -91,7 +92,9 @@ def test_a_tiny_run_writes_every_figure_and_repeats_itself(world, tmp_path):
     assert m["test"]["rho"]["pair_task"]["pairs"] == 300 and m["test"]["rho"]["pair_task"]["max_dt"] <= 10
     assert m["paper_table2"] == {"k": 1.0, "rho_emb": 0.739, "rho_raw": 0.314}
     analyse(world, tmp_path / "b")
-    for name in ("metrics.json", "distance_vs_time.tsv", "pca.png"):
+    # Centring changes what the cosine sees (the paper's code centres φ): not the same figures.
+    assert m["test"]["rho"]["within_maze"]["tdc"] != m["test"]["rho"]["within_maze"]["tdc_centred"]
+    for name in ("metrics.json", "distance_vs_time.tsv", "distance_vs_time.png", "pca.png"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     assert json.loads((tmp_path / "a/metrics.json").read_text()) == m
 
