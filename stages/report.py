@@ -21,7 +21,7 @@ from stages.errors import run_cli
 from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
-from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Series, line_panels
+from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Panel, Reference, Series, line_panels
 from stages.runs import curve_over_seeds, read_runs, read_tsv, summarise
 
 #: Each reward's label and colour: the baseline, then each encoder that pays (encoders/kinds.py).
@@ -136,23 +136,52 @@ def figure7(params: Params, root: Path, out: Path) -> str:
     return f"![Figure 7](report/figure7_tdc_training.png)\n\nThe paper: {FIGURE7}."
 
 
+#: Table 2's ρ_emb as we compute it, each pair set and ground truth: (label, pair set, correlation).
+RHO_SETS = (
+    ("pair task, vs b − a", "pair_task", "pearson_dt"),
+    ("pair task's same-maze pairs, vs BFS", "pair_task", "pearson_bfs"),
+    ("one maze, any difference, vs BFS", "within_maze", "pearson_bfs"),
+)
+CENTRED = "_centred"  # analysis.py's suffix: the representation less its mean (the paper's code centres φ)
+
+
 def table2(params: Params, root: Path) -> tuple[str, dict]:
-    rows, summary = [], {}
+    """Table 2: k and ρ of the TDC (as it is / centred) on each pair set, ρ of the raw frames and the
+    VAE, the paper's; then which of our ρ_emb the paper's is nearest, from these numbers."""
+    rows, summary, nearest = [], {}, []
+    both = lambda figures, kind, key: f"{fmt(figures[kind][key])} / {fmt(figures[kind + CENTRED][key])}"  # noqa: E731
     for name, ds in params.datasets.items():
         m, paper = load(DatasetPaths(name, root).analysis_reports / "metrics.json"), TABLE2[ds.grid_size]
+        theirs = f"{paper['k']} / {paper['rho_emb']} / {paper['rho_raw']}"
         if m is None:
-            rows.append([name, "not built", "", "", "", "", f"{paper['k']} / {paper['rho_emb']} / {paper['rho_raw']}"])
+            rows.append([name, "not built", *[""] * (len(RHO_SETS) + 2), theirs])
             continue
         t = m["test"]
-        pt, wm = t["rho"]["pair_task"], t["rho"]["within_maze"]
-        summary[name] = pt["tdc"]["pearson_dt"]
-        theirs = f"{paper['k']} / {paper['rho_emb']} / {paper['rho_raw']}"
-        rows.append([f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", fmt(t["k"]["tdc"]["cosine"]),
-                     fmt(pt["tdc"]["pearson_dt"]), fmt(pt["raw"]["pearson_dt"]), fmt(pt["vae"]["pearson_dt"]),
-                     fmt(wm["tdc"]["pearson_bfs"]), theirs])  # fmt: skip
-    headers = ["dataset", "k (TDC, cosine)", "ρ_emb", "ρ_raw", "ρ_VAE", "ρ_emb vs BFS, within maze",
-               "paper k / ρ_emb / ρ_raw"]  # fmt: skip
-    return table(headers, rows), summary
+        if "tdc" + CENTRED not in t["k"]:  # an analysis of before the centred representations
+            rows.append([name, "stale: rerun `dvc repro analysis`", *[""] * (len(RHO_SETS) + 2), theirs])
+            continue
+        rho = t["rho"]
+        summary[name] = rho["pair_task"]["tdc"]["pearson_dt"]
+        ours = {(label, c): rho[pair_set]["tdc" + c][key] for label, pair_set, key in RHO_SETS for c in ("", CENTRED)}
+        (label, c), v = min(
+            ((lc, v) for lc, v in ours.items() if v is not None), key=lambda x: abs(x[1] - paper["rho_emb"])
+        )
+        nearest.append(f"{name}: {label}{', centred' if c else ''} ({fmt(v)} against {paper['rho_emb']})")
+        rows.append([f"{grid_name(ds.grid_size)} ×{ds.mazes:,}", both(t["k"], "tdc", "cosine"),
+                     *(both(rho[pair_set], "tdc", key) for _, pair_set, key in RHO_SETS),
+                     both(rho["pair_task"], "raw", "pearson_dt"), both(rho["pair_task"], "vae", "pearson_dt"),
+                     theirs])  # fmt: skip
+    headers = ["dataset", "k (TDC, cosine)", *(f"ρ_emb: {label}" for label, _, _ in RHO_SETS),
+               "ρ_raw: pair task", "ρ_VAE: pair task", "paper k / ρ_emb / ρ_raw"]  # fmt: skip
+    text = (
+        "Each cell: as the embedding is / centred (less its mean over the test mazes' frames, as the paper's "
+        "public embedding network mean-centres and L2-normalises φ before its cosine). ρ is Pearson's, of "
+        "the cosine distance with the time difference b − a or with the expert's BFS distance.\n\n"
+        + table(headers, rows)
+    )
+    if nearest:
+        text += "\n\nThe paper's ρ_emb is nearest to our " + "; ".join(nearest) + "."
+    return text, summary
 
 
 def agent_runs(folder_of, datasets: list[str]) -> dict[str, dict[str, tuple[dict | None, list | None]]]:
@@ -163,7 +192,14 @@ def agent_runs(folder_of, datasets: list[str]) -> dict[str, dict[str, tuple[dict
     }
 
 
-def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, label: str) -> bool:
+def paper_value(said: str | None) -> float | None:
+    """A value read off a paper figure ("~80") as a number; None for a bound ("<10") or none."""
+    return float(said[1:]) if said and said.startswith("~") and said[1:].isdigit() else None
+
+
+def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, label: str, paper: dict) -> bool:
+    """One of Figures 8-11: each reward's curve of `column`, the paper's values (`paper`: reward →
+    what it says) as dashed lines."""
     lines = [
         Series([(r["timesteps"], r[column]) for r in curves if r[column] is not None], color, label=name)
         for reward, (name, color) in REWARDS.items()
@@ -172,7 +208,12 @@ def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, la
     lines = [s for s in lines if s.points]
     if not lines:
         return False  # nothing to draw: no run has the figure (e.g. no maze solved)
-    line_panels(path, title, [(label, lines)], "timesteps")
+    references = tuple(
+        Reference(y, f"the paper's {name}: {paper[reward]}", color)
+        for reward, (name, color) in REWARDS.items()
+        if (y := paper_value(paper.get(reward))) is not None
+    )
+    line_panels(path, title, [Panel(label, lines, references)], "timesteps")
     return True
 
 
@@ -208,11 +249,14 @@ def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) 
         figure = {8: "8", 16: "9" if every == 4 else "10"}[size]
         name = f"{tag}_{ds_name}"
         title = f"{ds_name}, checkpoints every {every}"
+        paper = {r: AGENTS.get((size, every, r), {}) for r in REWARDS}
+        steps = {r: p.get("mean_steps_per_maze") for r, p in paper.items()}
         if agent_figure(out / f"{name}_steps.png", f"Figure {figure}: {title}", by_reward, "mean_steps_per_maze",
-                        "mean steps per solved maze"):  # fmt: skip
+                        "mean steps per solved maze", steps):  # fmt: skip
             parts.append(f"![Figure {figure}, {title}](report/{name}_steps.png)")
+        checkpoints = {r: p.get("max_checkpoint") for r, p in paper.items()}
         if every == 4 and agent_figure(out / f"{name}_checkpoint.png", f"Figure 11: {title}", by_reward,
-                                       "max_checkpoint", "max checkpoint crossed"):  # fmt: skip
+                                       "max_checkpoint", "max checkpoint crossed", checkpoints):  # fmt: skip
             parts.append(f"![Figure 11, {title}](report/{name}_checkpoint.png)")
     return "\n\n".join(parts)
 
@@ -261,20 +305,61 @@ def agent_summary(runs: dict) -> dict:
     return out
 
 
-def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
+def cross_maze_accuracies(params: Params, root: Path) -> tuple[list[float], list[float]]:
+    """Test accuracy on pairs that straddle two mazes: of the pairs stage's oracle rule, and of every TDC
+    the report shows (the default's and the committed longer runs')."""
+    oracle, trained = [], []
+    for name in params.datasets:
+        pairs = load(DatasetPaths(name, root).pairs_report) or {}
+        if (v := pairs.get("test", {}).get("oracle_accuracy", {}).get("cross_maze")) is not None:
+            oracle.append(v)
+        longer = [root / EXPERIMENTS / folder / name / "tdc" / "metrics.json" for folder in LONG_TDC_RUNS]
+        for path in [DatasetPaths(name, root).encoder_reports("tdc") / "metrics.json", *longer]:
+            if (m := load(path)) is not None:
+                trained.append(m["test"]["cross_maze"])
+    return oracle, trained
+
+
+def span(values: list[float]) -> str:
+    """Shares as a range: "52–68 %" (one value: "57 %")."""
+    lo, hi = round(100 * min(values)), round(100 * max(values))
+    return f"{lo} %" if lo == hi else f"{lo}–{hi} %"
+
+
+def share_of_paper_budget(params: Params) -> str:
+    """The default TDC budget (pairs seen, summed over the datasets) as a share of the paper's."""
+    seen = []
+    for name in params.datasets:
+        tdc = params.tdc_for(name)
+        seen.append(tdc.epochs * (tdc.epoch_size or params.pairs.sizes.train))
+    return f"{sum(seen) / (len(seen) * BUDGET['encoder_epochs'] * BUDGET['train_pairs']):.0%}"
+
+
+def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) -> str:
     """A short reading of where we agree with the paper and why we differ, from the numbers (`budget`:
     the paper-budget runs' agent summaries, by what they were made with)."""
     t1, t2, out = summary["tdc_test_accuracy"], summary["rho_emb"], []
     paper1 = {n: TABLE1.get((params.datasets[n].grid_size, params.datasets[n].mazes)) for n in t1}
     above = [n for n, v in t1.items() if paper1[n] is not None and v >= paper1[n]]
+    oracle, trained = cross_maze_accuracies(params, root)
+    split = (
+        "Our test pairs come from mazes never trained on (`pairs.split: maze`); the paper drew all pairs from one "
+        "video. "
+        if params.pairs.split == "maze"
+        else ""
+    )
+    straddle = (
+        f"Within a maze the oracle column is exact; a pair straddling two mazes is hard (the oracle's rule gets "
+        f"{span(oracle)}, our TDCs {span(trained)}, counting the longer runs), so the cross-maze pairs hold the "
+        "total down. "
+        if oracle and trained
+        else ""
+    )
     out.append(
         f"- **Table 1.** Our TDC reaches the paper's accuracy on {len(above)} of {len(t1)} datasets"
-        f"{' (' + ', '.join(above) + ')' if above else ''}. Our test pairs come from mazes never trained on "
-        "(`pairs.split: maze`); the paper drew all pairs from one video. Within a maze the oracle column is exact; "
-        "a pair straddling two mazes is hard (the oracle's rule gets ~57 %, training at the paper's budget "
-        "52–68 %), so the cross-maze pairs hold the total down, most on 8×8, where more pairs straddle. The default "
-        "budget is a fraction of the paper's "
-        f"{BUDGET['encoder_epochs']} epochs of {BUDGET['train_pairs']:,} pairs."
+        f"{' (' + ', '.join(above) + ')' if above else ''}. {split}{straddle}The default budget is "
+        f"{share_of_paper_budget(params)} of the paper's {BUDGET['encoder_epochs']} epochs of "
+        f"{BUDGET['train_pairs']:,} pairs."
     )
     if t2:
         near = [n for n, v in t2.items() if abs(v - TABLE2[params.datasets[n].grid_size]["rho_emb"]) < 0.05]
@@ -294,17 +379,19 @@ def reading(summary: dict, budget: dict[str, dict], params: Params) -> str:
                         f"(the paper: {theirs['tdc']} and {theirs['vae']})")  # fmt: skip
         if said:
             out.append(f"- **Agents, {label}.** " + "; ".join(said) + ".")
-    out.append(
-        f"- With τ = {params.task.tau:g} a checkpoint pays only in its exact state under either encoder (unless an "
-        "encoder maps two states to one point), so the TDC and the VAE differ in what the policy's goal input "
-        "tells it, not in the reward: a VAE that places the agent (`vae.agent_weight`) is a far stronger "
-        "baseline than one whose latent ignores it."
-    )
-    out.append(
-        "- Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 random steps first), so "
-        '"steps per maze" has the expert\'s length as its floor, printed beside it, and a maze takes more '
-        "checkpoints than in the paper's video."
-    )
+    if params.task.tau_fraction is None and params.task.tau <= 1e-3:
+        out.append(
+            f"- With τ = {params.task.tau:g} a checkpoint pays only in its exact state under either encoder (unless "
+            "an encoder maps two states to one point), so the TDC and the VAE differ in what the policy's goal input "
+            "tells it, not in the reward: a VAE that places the agent (`vae.agent_weight`) is a far stronger "
+            "baseline than one whose latent ignores it."
+        )
+    if params.demos.random_prefix == 0:
+        out.append(
+            "- Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 random steps first), "
+            'so "steps per maze" has the expert\'s length as its floor, printed beside it, and a maze takes more '
+            "checkpoints than in the paper's video."
+        )
     rates = [v for by in summary["heldout_solved"].values() for r, v in by.items() if r != "sparse"]
     if rates:
         verdict = (
@@ -442,7 +529,7 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "(`task.start: random`), rolled out on test-split mazes they never saw, each paid at its own expert's "
         "checkpoints (the evaluate stage's `held-out` condition).\n\n" + unseen_mazes(root, fig_dir),
         "## Experiments: runs tables (mean ± std over seeds)\n\n" + experiment_tables(root),
-        "## Reading\n\n" + reading(summary, budget_summaries, params),
+        "## Reading\n\n" + reading(summary, budget_summaries, params, root),
     ]
     with atomic_path(out_md) as tmp:
         tmp.write_text("\n\n".join(sections) + "\n")

@@ -43,3 +43,21 @@ def test_figure_10_comes_from_the_experiments_committed_curves(tmp_path):
     assert "From experiment `exp-test`" in text and "Not run yet" not in text
     assert "| maze16_10k | TDC (ours) | 10,240 | 48 | 40 | ~40 | 6 (best 6) |" in text
     assert (tmp_path / "reports/report/figure10_maze16_10k_steps.png").stat().st_size > 0
+
+
+def test_table_2_gives_each_pair_set_as_is_and_centred_and_names_the_nearest_to_the_papers(tmp_path):
+    params = load_params("params.yaml")
+    figures = lambda v: {"pearson_dt": v, "spearman_dt": v, "pearson_bfs": v + 0.1, "spearman_bfs": v}  # noqa: E731
+    rho = {kind + c: figures(v + (0.2 if c else 0.0)) for kind, v in (("tdc", 0.5), ("vae", 0.3), ("raw", 0.2))
+           for c in ("", "_centred")}  # fmt: skip
+    test = {"k": {kind: {"cosine": 0.97} for kind in rho}, "rho": {"pair_task": rho, "within_maze": rho}}
+    write_json(tmp_path / "reports/analysis/maze8_1k/metrics.json", {"test": test})
+    summary = run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    assert (
+        "| 8×8 ×1,000 | 0.97 / 0.97 | 0.5 / 0.7 | 0.6 / 0.8 | 0.6 / 0.8 | 0.2 / 0.4 | 0.3 / 0.5 | 1.0 / 0.739 / 0.314 |"
+        in text
+    )
+    # 0.739: nearest is the pair task vs b − a, centred (0.7), not the BFS sets' 0.8 or 0.6.
+    assert "The paper's ρ_emb is nearest to our maze8_1k: pair task, vs b − a, centred (0.7 against 0.739)." in text
+    assert summary["rho_emb"] == {"maze8_1k": 0.5}
