@@ -12,11 +12,12 @@ from __future__ import annotations
 import hashlib
 import json
 import statistics
+from collections.abc import Callable
 from pathlib import Path
 
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
-from stages.plots import PALETTE, Series, line_panels
+from stages.plots import PALETTE, Figure, Series, line_panels
 
 COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
@@ -135,11 +136,16 @@ def summarise(rows: list[dict], column: str) -> dict[tuple, tuple[float, float, 
     return {k: (statistics.mean(v), statistics.stdev(v) if len(v) > 1 else 0.0, len(v)) for k, v in groups.items()}
 
 
-def curve_over_seeds(experiment: Path, column: str) -> dict[tuple, list[tuple[int, float, float, float]]]:
+def curve_over_seeds(
+    experiment: Path, column: str, keep: Callable[[dict], bool] | None = None
+) -> dict[tuple, list[tuple[int, float, float, float]]]:
     """(dataset, reward, variant) → [(timesteps, mean, min, max)] of a `curves.tsv` column over that
-    variant's runs (its seeds), at the timesteps where every one of them logged it."""
+    variant's runs (its seeds; those whose agent metrics `keep` accepts), at the timesteps where every
+    one of them logged it."""
     by_variant: dict[tuple, list[dict[int, float]]] = {}
     for p in sorted(Path(experiment).rglob("run.json")):
+        if keep is not None and not keep(_read(p.parent / "agent/metrics.json")):
+            continue
         run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
         points = {r["timesteps"]: float(r[column]) for r in curves if r.get(column) is not None}
         by_variant.setdefault((run["dataset"], run["reward"], run["variant"]), []).append(points)
@@ -161,40 +167,45 @@ def wall_seconds(curves: list[dict]) -> list[float]:
     return out
 
 
-def comparison_png(experiment: Path, path: Path) -> None:
-    """Every run's max checkpoint and mazes solved against timesteps, and its max checkpoint against training
-    seconds (what a run learns per second of this machine), one line per run."""
-    runs = []
-    for i, p in enumerate(sorted(Path(experiment).rglob("run.json"))):
-        run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
-        label = f"{run['variant']} {run['seed']}"  # the title says the experiment
-        figure11 = from_maze_0(_read(p.parent / "agent/metrics.json"))
-        runs.append((label, PALETTE[i % len(PALETTE)], curves, wall_seconds(curves), figure11))
+def comparison_png(experiment: Path, path: Path) -> Figure:
+    """Each variant's max checkpoint, mazes solved (and held-out share, where logged) against timesteps:
+    the mean over its seeds, their range shaded; then each run's max checkpoint against its training
+    seconds (what a run learns per second of this machine)."""
+    runs = [(_read(p), p.parent) for p in sorted(Path(experiment).rglob("run.json"))]
+    keys = sorted({(run["dataset"], run["reward"], run["variant"]) for run, _ in runs})
+    seeds = {k: sum((r["dataset"], r["reward"], r["variant"]) == k for r, _ in runs) for k in keys}
+    varying = [i for i in range(3) if len({k[i] for k in keys}) > 1] or [2]  # the title says the rest
+    name_of = {k: " ".join(str(k[i]) for i in varying) + f" ({seeds[k]} seed{'s' * (seeds[k] > 1)})" for k in keys}
+    colour = {k: PALETTE[i % len(PALETTE)] for i, k in enumerate(keys)}
 
-    def lines(column, by_time=False):
-        """A line per run that logged `column` (the max checkpoint only of runs from maze 0)."""
+    def lines(column):
+        """A line per variant that logged `column` (the max checkpoint only of runs from maze 0)."""
+        curves = curve_over_seeds(experiment, column, keep=from_maze_0 if column == "max_checkpoint" else None)
         return [
-            Series(
-                [(t if by_time else r["timesteps"], r[column]) for r, t in zip(c, ts) if r.get(column) is not None],
-                color,
-                label=label,
-            )  # fmt: skip
-            for label, color, c, ts, figure11 in runs
-            if figure11 or column != "max_checkpoint"
+            Series([(t, m) for t, m, _, _ in points], colour[k], [(t, lo, hi) for t, _, lo, hi in points], name_of[k])
+            for k, points in sorted(curves.items())
         ]
 
     name = Path(experiment).name
-    panels = [("max checkpoint crossed", lines("max_checkpoint")), ("mazes solved per episode", lines("mazes_solved"))]
+    panels = []
     for label, column in (
-        ("checkpoints paid per episode", "checkpoints_paid"),
-        ("held-out mazes solved", "heldout_solved"),
-    ):
-        if any(s.points for s in lines(column)):  # panels only runs of later versions have
-            panels.append((label, lines(column)))
-    line_panels(path, f"{name}: each run (variant, seed) against timesteps", panels, "timesteps")
-    per_second = [("max checkpoint crossed", lines("max_checkpoint", by_time=True))]
-    title = f"{name}: each run (variant, seed) against its training seconds"
-    line_panels(path.with_name(path.stem + "_seconds.png"), title, per_second, "training seconds")
+        ("max checkpoint crossed", "max_checkpoint"), ("mazes solved per episode", "mazes_solved"),
+        ("checkpoints paid per episode", "checkpoints_paid"), ("held-out mazes solved", "heldout_solved"),
+    ):  # fmt: skip
+        if drawn := lines(column):  # the last two only runs of later versions have
+            panels.append((label, drawn))
+    figure = line_panels(path, f"{name}: each variant, mean and range over its seeds", panels, "timesteps")
+    per_second = []
+    for i, (run, folder) in enumerate(runs):
+        curves = read_tsv(folder / "agent/curves.tsv") or []
+        if from_maze_0(_read(folder / "agent/metrics.json")):
+            points = [(t, r["max_checkpoint"]) for r, t in zip(curves, wall_seconds(curves))]
+            per_second.append(Series(points, PALETTE[i % len(PALETTE)], label=f"{run['variant']} {run['seed']}"))
+    if per_second:
+        title = f"{name}: each run (variant, seed) against its training seconds"
+        line_panels(path.with_name(path.stem + "_seconds.png"), title, [("max checkpoint crossed", per_second)],
+                    "training seconds")  # fmt: skip
+    return figure
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -90,7 +90,9 @@ def test_wall_seconds_sum_each_rollouts_steps_over_its_rate():
 
 
 def test_the_comparison_figures_are_drawn(experiment, tmp_path):
-    comparison_png(experiment, tmp_path / "comparison.png")
+    figure = comparison_png(experiment, tmp_path / "comparison.png")
+    ax = figure.axes[0]  # the max checkpoint: the variant's two seeds as their mean, their range shaded
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["default (2 seeds)"] and len(ax.collections) == 1
     for name in ("comparison.png", "comparison_seconds.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
