@@ -15,8 +15,9 @@ per seed of `evaluate.seeds` with actions sampled from it:
 
 Writes `reports/eval/<dataset>/<reward>/{metrics.json, agent.gif}` and
 `data/eval/<dataset>/<reward>/rollouts.mcap` (every episode, topics /agent/frame and
-/agent/image: stages/records.py). `--model` and `--out` evaluate a model from elsewhere
-(e.g. an experiment's) into a folder of its own.
+/agent/image: stages/records.py; each intermediate maze's goal frame too, `observed: false`, which
+the env replaces by the next maze's start in what the policy sees). `--model` and `--out` evaluate
+a model from elsewhere (e.g. an experiment's) into a folder of its own.
 """
 
 from __future__ import annotations
@@ -169,7 +170,7 @@ def write_rollouts(path: Path, conditions: list[Condition], episodes: dict[str, 
     cat = lambda k: np.concatenate([p[k] for p in parts])  # noqa: E731
     frames = Frames(index=np.arange(offset), maze_id=cat("maze"), t=cat("t"), obs=cat("obs"),
                     action=cat("action").astype(np.int8))  # fmt: skip
-    extra = {k: cat(k) for k in ("condition", "seed", "episode", "checkpoint", "reward")}
+    extra = {k: cat(k) for k in ("condition", "seed", "episode", "checkpoint", "reward", "observed")}
     path.parent.mkdir(parents=True, exist_ok=True)
     write_mcap(path, frames, images, recording=ROLLOUT, extra=extra)
     return offset

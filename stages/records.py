@@ -113,6 +113,9 @@ ROLLOUT_COLUMNS: tuple[Column, ...] = (
     Column("episode", pa.int32(), "the episode's number in the file"),
     Column("checkpoint", pa.int32(), "checkpoint the agent heads to (index in its sequence); null: none", True),
     Column("reward", pa.float32(), "reward the action got; 0 on an episode's last frame"),
+    Column(
+        "observed", pa.bool_(), "false: a maze's goal frame, shown but not observed (the policy sees the next start)"
+    ),
 )
 
 
@@ -409,6 +412,8 @@ FRAME_TOPIC, IMAGE_TOPIC = DEMO.frame_topic, DEMO.image_topic
 
 def _json_value(column: Column, v):
     """An array entry as its MCAP JSON value (−1 → null in nullable columns)."""
+    if pa.types.is_boolean(column.arrow):
+        return bool(v)
     if pa.types.is_floating(column.arrow):
         return float(v)
     if pa.types.is_integer(column.arrow):

@@ -104,7 +104,16 @@ def test_the_experts_own_actions_solve_every_maze_in_its_expert_length(world):
             lengths = cond.mazes[ep.env].expert_length.to_numpy()
             assert ep.maze_steps == lengths.tolist()  # every maze, each in exactly its expert length
             assert ep.max_checkpoint == ep.checkpoints - 1  # and every checkpoint paid
-            assert len(ep.frames["obs"]) == lengths.sum() + 1
+            # A frame per step and the last, and each intermediate maze's goal frame (not observed): the
+            # expert video's own goal frame of that maze.
+            f, video, first = ep.frames, cond.videos[ep.env], cond.mazes[ep.env].first_frame.to_numpy()
+            assert len(f["obs"]) == lengths.sum() + 1 + len(lengths) - 1
+            goals = np.flatnonzero(~f["observed"])
+            assert np.array_equal(f["obs"][goals], video.obs[first[1:] - 1])
+            assert (
+                np.array_equal(f["seq_maze"][goals], np.arange(len(lengths) - 1)) and (f["action"][goals] == -1).all()
+            )
+            assert np.array_equal(f["obs"][-1], video.obs[-1])  # the last maze's goal ends the episode
         m = condition_metrics(episodes[cond.name], sparse=False)
         for run in (m["deterministic"], {k: v["mean"] for k, v in m["sampled"].items() if k != "seeds"}):
             assert run["solved_fraction"] == 1.0 and run["steps_ratio_to_expert"] == 1.0
@@ -137,7 +146,9 @@ def test_the_rollouts_read_back_with_the_projects_reader_and_the_plain_mcap_read
     episodes = np.array([r["episode"] for r in messages])
     last = np.append(episodes[1:] != episodes[:-1], True)
     assert all(messages[i]["action"] is None for i in np.flatnonzero(last))
-    assert all(messages[i]["action"] is not None for i in np.flatnonzero(~last))
+    observed = np.array([r["observed"] for r in messages])
+    assert all(messages[i]["action"] is not None for i in np.flatnonzero(~last & observed))
+    assert all(messages[i]["action"] is None for i in np.flatnonzero(~observed))
 
 
 def test_same_params_give_the_same_bytes(world, tmp_path):

@@ -19,6 +19,7 @@ from stages.records import Frames, select_mazes, split_ranges
 from stages.task import MazeSequence, MazeSequenceEnv
 from stages.task.cache import Encoder
 from stages.task.rewards import task_env
+from stages.world.maze import COLOR_RED, DIR_TO_VEC, DOOR_OPEN, OBJ_AGENT, OBJ_DOOR, OBJ_EMPTY
 
 #: The conditions the evaluate stage plays (stages/evaluate.py); a sampler's stream is keyed by its index.
 CONDITIONS = ("train", "heldout", "heldout_sequence")
@@ -52,7 +53,8 @@ class Episode:
     checkpoints: int  # checkpoints of its sequence
     expert_length: np.ndarray  # of the sequence's mazes
     #: per frame: obs, maze (the dataset's id), seq_maze (its index in the sequence), t, action (−1 on the
-    #: last frame), checkpoint (the one it heads to, −1 none), reward
+    #: last frame), checkpoint (the one it heads to, −1 none), reward, observed (False: an intermediate
+    #: maze's goal frame, which the env replaces by the next maze's start)
     frames: dict = field(repr=False)
 
     @property
@@ -105,6 +107,7 @@ def play(cond: Condition, policy: Policy) -> list[Episode]:
     log: list[list[dict]] = [[] for _ in envs]  # per env, per step: arrays over its sub-envs
     steps: list[list[list[int]]] = [[[] for _ in range(n)] for _ in envs]
     ends: list[dict[int, tuple[int, dict]]] = [{} for _ in envs]  # sub-env → (steps, its last frame)
+    goals: list[list[dict[int, np.ndarray]]] = [[{} for _ in range(n)] for _ in envs]  # step → goal frame
     while any(a.any() for a in active):
         batch = {k: np.concatenate([o[k] for o in obs]) for k in obs[0]}
         actions = policy(batch, np.concatenate([e.maze for e in envs]), np.concatenate(t)).reshape(len(envs), n)
@@ -117,6 +120,7 @@ def play(cond: Condition, policy: Policy) -> list[Episode]:
                            "checkpoint": toward})  # fmt: skip
             for i in np.flatnonzero(active[e] & (env.solved > solved)):
                 steps[e][i].append(int(t[e][i]) + 1)
+                goals[e][i][len(log[e]) - 1] = goal_frame(obs[e]["grid"][i], env.seq.start_obs[maze[i]])
             t[e] = info["maze_steps"].astype(np.int64)
             ended = terminated | truncated
             if cond.maze_step_limit is not None:
@@ -133,19 +137,42 @@ def play(cond: Condition, policy: Policy) -> list[Episode]:
         source = cond.mazes[e].source_maze.to_numpy()
         for i, seed in enumerate(cond.seeds):
             end, last = ends[e][i]
-            rows = log[e][:end]
+            rows, heads = [], [r["checkpoint"][i] for r in log[e][1:end]] + [last["checkpoint"]]
+            for k, r in enumerate(log[e][:end]):
+                rows.append((r["obs"][i], r["maze"][i], r["t"][i], r["action"][i], r["checkpoint"][i], r["reward"][i],
+                             True))  # fmt: skip
+                goal = goals[e][i].get(k)  # a maze's goal: shown, not observed (but the last, the episode's end)
+                if goal is not None and not (k == end - 1 and np.array_equal(goal, last["obs"])):
+                    rows.append((goal, r["maze"][i], r["t"][i] + 1, -1, heads[k], 0.0, False))
+            rows.append((last["obs"], last["maze"], last["t"], -1, last["checkpoint"], 0.0, True))
+            obs_, seq_maze, t_, action, checkpoint, reward, observed = zip(*rows)
             frames = {
-                "obs": np.stack([r["obs"][i] for r in rows] + [last["obs"]]),
-                "seq_maze": np.array([r["maze"][i] for r in rows] + [last["maze"]]),
-                "t": np.array([r["t"][i] for r in rows] + [last["t"]]),
-                "action": np.array([r["action"][i] for r in rows] + [-1]),
-                "checkpoint": np.array([r["checkpoint"][i] for r in rows] + [last["checkpoint"]]),
-                "reward": np.array([r["reward"][i] for r in rows] + [0.0], np.float32),
-            }
+                "obs": np.stack(obs_), "seq_maze": np.array(seq_maze), "t": np.array(t_), "action": np.array(action),
+                "checkpoint": np.array(checkpoint), "reward": np.array(reward, np.float32),
+                "observed": np.array(observed),
+            }  # fmt: skip
             frames["maze"] = source[frames["seq_maze"]]
             episodes.append(Episode(cond.name, seed, e, steps[e][i], int(last["paid"]), env.seq.num_checkpoints,
                                     cond.mazes[e].expert_length.to_numpy(), frames))  # fmt: skip
     return episodes
+
+
+def goal_frame(before: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The frame of the agent on the goal it has just stepped onto (the env shows the next maze's start
+    instead): `before`, the frame it stepped from, with the agent one cell ahead; the cell it left as in
+    its maze's start frame `start` (a door there open, as the agent stood in it; its start cell floor)."""
+    out = before.copy()
+    ((x, y),) = np.argwhere(before[..., 0] == OBJ_AGENT)
+    d = int(before[x, y, 2])
+    gx, gy = np.array((x, y)) + DIR_TO_VEC[d]
+    left = start[x, y]
+    if left[0] == OBJ_AGENT:
+        left = (OBJ_EMPTY, 0, 0)
+    elif left[0] == OBJ_DOOR:
+        left = (OBJ_DOOR, left[1], DOOR_OPEN)
+    out[x, y] = left
+    out[gx, gy] = (OBJ_AGENT, COLOR_RED, d)
+    return out
 
 
 def ppo_policy(model: PPO, cond: Condition) -> Policy:
