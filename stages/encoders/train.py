@@ -254,10 +254,12 @@ def fit(
             state.bad_epochs += 1
         state.epoch = epoch
         if progress:
+            left = (params.epochs - epoch) * state.seconds / epoch  # the mean epoch so far
             print(
                 f"{objective.name} epoch {epoch}/{params.epochs}: train loss {row['train_loss']:.4f} "
                 f"acc {row['train_acc']:.4f} | val loss {row['val_loss']:.4f} acc {row['val_acc']:.4f} "
-                f"| {time.perf_counter() - t0:.0f} s"
+                f"| {time.perf_counter() - t0:.0f} s, about {left / 60:.0f} min left at this rate"
+                + (f" ({runtime.describe()['precision']})" if epoch == state.resumed_from + 1 else "")
             )
         if resume:
             save_resume(resume, fingerprint, model, optimizer, best_state, state)
