@@ -161,7 +161,12 @@ def run_tdc(
 
     with torch.inference_mode(), runtime.autocast():
         pred, test_loss = objective.predict(model, "test")
-    test = {"loss": round(test_loss, 4), **test_metrics(pred, data.pairs["test"], labels)}
+    matrix = confusion(data.pairs["test"].bucket, pred, len(labels))
+    test = {
+        "loss": round(test_loss, 4),
+        **test_metrics(pred, data.pairs["test"], labels),
+        "confusion": matrix.tolist(),  # rows: the true bucket; columns: the predicted one
+    }
     oracle = read_oracle(pairs_report)
     metrics = {
         "dataset": {"grid_size": dataset.grid_size, "mazes": dataset.mazes},
@@ -190,7 +195,6 @@ def run_tdc(
         "best_epoch": state.best_epoch,
     }
     title = f"TDC test confusion, {dataset.grid_size}x{dataset.grid_size} x{dataset.mazes}: acc {test['accuracy']:.1%}"
-    matrix = confusion(data.pairs["test"].bucket, pred, len(labels))
     write_stage_outputs(out_path, model, cfg, info, report_dir, state.history, metrics, resume,
                         lambda folder: confusion_png(folder / "confusion.png", matrix, labels, title))  # fmt: skip
     return metrics

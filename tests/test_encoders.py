@@ -165,6 +165,10 @@ def test_tdc_stage(videos, tmp_path):
     cross = t["cross_maze_pairs"] / t["pairs"]
     assert t["accuracy"] == pytest.approx((1 - cross) * t["within_maze"] + cross * t["cross_maze"], abs=2e-4)
     assert set(m["test"]["per_bucket"]) == {"0", "1", "2", "3-4", "5-10"}
+    matrix = np.array(t["confusion"])  # the figure's data: rows true, columns predicted
+    assert matrix.sum() == t["pairs"] and np.trace(matrix) / t["pairs"] == pytest.approx(t["accuracy"], abs=1e-4)
+    diagonal = np.diag(matrix) / matrix.sum(1)
+    assert diagonal == pytest.approx([t["per_bucket"][k] for k in ("0", "1", "2", "3-4", "5-10")], abs=1e-4)
     assert m["oracle_test"]["all"] is not None and m["epochs_run"] == 2
     assert len((rep / "curves.tsv").read_text().splitlines()) == 1 + 2
     assert not out.with_name(".tdc.resume").exists()  # removed once the run completes
