@@ -192,6 +192,7 @@ stages:
       - stages/agent/vec_env.py
       - stages/paper.py
       - stages/plots.py
+      - stages/runs.py
       - stages/task
       - stages/world/batched.py
       - stages/world/maze.py
@@ -244,6 +245,7 @@ stages:
         - stages/agent/vec_env.py
         - stages/paper.py
         - stages/plots.py
+        - stages/runs.py
         - stages/task
         - stages/world/batched.py
         - stages/world/maze.py

@@ -5,6 +5,7 @@ the agent stage's `agent/metrics.json` and, once evaluated, the evaluate stage's
 `model.zip` beside them is hashed into the row.
 
     python -m stages.runs reports/experiments/agent_probes     # (re)writes its runs.tsv and comparison PNGs
+    python -m stages.runs reports/experiments/seeds --curves   # and each run's curves.png from its curves.tsv
 """
 
 from __future__ import annotations
@@ -208,12 +209,48 @@ def comparison_png(experiment: Path, path: Path) -> Figure:
     return figure
 
 
+def agent_curves_png(path: Path, rows: list[dict], title: str) -> Figure:
+    """An agent run's figure (the agent stage's curves.png): steps per solved maze and max checkpoint
+    crossed against timesteps."""
+    columns = {"mean_steps_per_maze": "mean steps per solved maze", "max_checkpoint": "max checkpoint crossed"}
+    panels = [
+        (label, [Series([(r["timesteps"], r[col]) for r in rows if r[col] is not None])])
+        for col, label in columns.items()
+    ]
+    return line_panels(path, title, panels, "timesteps", x_max=max((r["timesteps"] for r in rows), default=1))
+
+
+def redraw_agent_curves(experiment: Path) -> list[Path]:
+    """Every agent run's curves.png under `experiment` (<experiment>/<dataset>/...) drawn again from its
+    curves.tsv (beside its metrics.json), titled as the agent stage titles it; returns the figures written."""
+    written = []
+    for tsv in sorted(Path(experiment).rglob("curves.tsv")):
+        rows, metrics = (
+            read_tsv(tsv),
+            _read(tsv.parent / "metrics.json") if (tsv.parent / "metrics.json").exists() else {},
+        )
+        if not rows or "max_checkpoint" not in rows[0] or "reward" not in metrics:
+            continue  # not an agent's curves (an encoder's: per epoch)
+        name = tsv.relative_to(experiment).parts[0]  # <experiment>/<dataset>/...: the dataset's name
+        title = f"{name}, {metrics['reward']} reward, checkpoints every {metrics['checkpoint_every']}"
+        agent_curves_png(tsv.with_suffix(".png"), rows, title)
+        written.append(tsv.with_suffix(".png"))
+    return written
+
+
 def main(argv: list[str] | None = None) -> None:
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("experiment", type=Path, help="a folder of run folders, e.g. reports/experiments/agent_probes")
+    parser.add_argument(
+        "--curves", action="store_true", help="also redraw each agent run's curves.png from its curves.tsv"
+    )
     args = parser.parse_args(argv)
+    if args.curves:
+        print(f"{args.experiment}: {len(redraw_agent_curves(args.experiment))} agent curves.png redrawn")
+    if not any(args.experiment.rglob("run.json")):
+        return  # an experiment of before run.json: no runs table
     path = write_runs(args.experiment)
     comparison_png(args.experiment, args.experiment / "comparison.png")
     print(f"{path}: {len(read_runs(path))} runs; {args.experiment / 'comparison.png'} draws them")

@@ -17,6 +17,7 @@ from stages.runs import (
     curve_over_seeds,
     read_runs,
     read_tsv,
+    redraw_agent_curves,
     summarise,
     wall_seconds,
     write_runs,
@@ -112,3 +113,14 @@ def test_the_report_draws_each_unseen_mazes_experiment_over_its_seeds(experiment
     assert (out / "unseen_mazes_tiny_heldout.png").exists() and "held-out solved" in text
     assert "(experiments/unseen_mazes_tiny/tiny/tdc/seed0/eval/agent.gif)" in text  # the best (evaluated) run
     assert unseen_mazes(tmp_path / "elsewhere", out).startswith("_Not run")
+
+
+def test_an_agent_runs_curves_redrawn_from_its_tsv_are_the_stages_own_bytes(experiment, tmp_path):
+    copy = tmp_path / "exp"
+    shutil.copytree(experiment, copy)
+    for png in copy.rglob("curves.png"):
+        png.unlink()
+    written = redraw_agent_curves(copy)
+    assert [p.relative_to(copy).as_posix() for p in written] == [f"tiny/tdc/seed{s}/agent/curves.png" for s in (0, 1)]
+    for p in written:
+        assert p.read_bytes() == (experiment / p.relative_to(copy)).read_bytes()

@@ -42,8 +42,8 @@ from stages.atomic import atomic_path, pid_lock, write_json
 from stages.errors import InputError
 from stages.params import AgentParams, DatasetParams, PairsParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
-from stages.plots import Series, line_panels
 from stages.records import read_frames, read_mazes, split_ranges
+from stages.runs import agent_curves_png
 from stages.runtime import cpu_has_bf16, fingerprint, resolve_device
 from stages.task import MazeSequence
 from stages.task.rewards import reward_encoder, reward_parser, task_env
@@ -399,7 +399,7 @@ def run_agent(
         report_dir.mkdir(parents=True, exist_ok=True)
         write_curves(report_dir / "curves.tsv", rows)
         title = f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}"
-        curves_png(report_dir / "curves.png", rows, title)
+        agent_curves_png(report_dir / "curves.png", rows, title)
         metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
         metrics["task"] = task_figures(env.env)
         metrics["timing"] = {
@@ -452,18 +452,6 @@ def task_figures(env) -> dict:
         "tau": env.tau if embedding else None,
         "step_distance": round(env.step_distance, 6) if embedding else None,
     }
-
-
-def curves_png(path: Path, rows: list[dict], title: str) -> None:
-    """Steps per solved maze and max checkpoint crossed against timesteps, one picture."""
-    panels = [
-        (label, [Series([(r["timesteps"], r[col]) for r in rows if r[col] is not None])])
-        for col, label in [
-            ("mean_steps_per_maze", "mean steps per solved maze"),
-            ("max_checkpoint", "max checkpoint crossed"),
-        ]
-    ]
-    line_panels(path, title, panels, "timesteps", x_max=max((r["timesteps"] for r in rows), default=1))
 
 
 def main(argv: list[str] | None = None) -> None:
