@@ -11,6 +11,7 @@ from typing import NamedTuple
 import matplotlib.style
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter
 
 from stages.atomic import atomic_path
 
@@ -96,6 +97,8 @@ def line_panels(
             axes[-1].set_xlim(0, x_max)
         if x_max is not None and log_x:
             axes[-1].set_xlim(right=x_max)
+        for ax in axes:
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 1.5M, not 1.5 and a "1e6" in the corner
         axes[-1].set_xlabel(x_label)
         save(fig, path)
     return fig
