@@ -209,7 +209,7 @@ def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, la
     if not lines:
         return False  # nothing to draw: no run has the figure (e.g. no maze solved)
     references = tuple(
-        Reference(y, f"the paper's {name}: {paper[reward]}", color)
+        Reference(y, f"the paper's {name.split(' (')[0]}: {paper[reward]}", color)
         for reward, (name, color) in REWARDS.items()
         if (y := paper_value(paper.get(reward))) is not None
     )
