@@ -79,7 +79,8 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
                       "evaluate_sparse", "report"}  # fmt: skip
     assert len(first) == 4 * 5 + 2 * 3 * 2 + 1  # per dataset 5 stages, per agent run 2, the report
     report = (repo / "reports/report.md").read_text()
-    assert "not built" not in report and "| 16×16 ×10 |" in report
+    assert "not built" not in report and "| 16×16 ×10 |" in report and "stale" not in report
+    assert "The paper's ρ_emb is nearest to our maze8_1k: " in report  # Table 2 from the analyses' figures
     assert ran(sh(repo, "dvc", "repro")) == []  # nothing changed, nothing runs
     sh(repo, "git", "add", "-A")
     sh(repo, "git", "commit", "-qm", "tiny results")
