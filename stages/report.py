@@ -306,8 +306,8 @@ def agent_summary(runs: dict) -> dict:
 
 
 def cross_maze_accuracies(params: Params, root: Path) -> tuple[list[float], list[float]]:
-    """Test accuracy on pairs that straddle two mazes: of the pairs stage's oracle rule, and of every TDC
-    the report shows (the default's and the committed longer runs')."""
+    """Test accuracy on pairs that straddle two mazes (where a test split has any): of the pairs stage's
+    oracle rule, and of every TDC the report shows (the default's and the committed longer runs')."""
     oracle, trained = [], []
     for name in params.datasets:
         pairs = load(DatasetPaths(name, root).pairs_report) or {}
@@ -315,7 +315,7 @@ def cross_maze_accuracies(params: Params, root: Path) -> tuple[list[float], list
             oracle.append(v)
         longer = [root / EXPERIMENTS / folder / name / "tdc" / "metrics.json" for folder in LONG_TDC_RUNS]
         for path in [DatasetPaths(name, root).encoder_reports("tdc") / "metrics.json", *longer]:
-            if (m := load(path)) is not None:
+            if (m := load(path)) is not None and m["test"]["cross_maze"] is not None:
                 trained.append(m["test"]["cross_maze"])
     return oracle, trained
 
@@ -350,7 +350,7 @@ def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) 
     )
     straddle = (
         f"Within a maze the oracle column is exact; a pair straddling two mazes is hard (the oracle's rule gets "
-        f"{span(oracle)}, our TDCs {span(trained)}, counting the longer runs), so the cross-maze pairs hold the "
+        f"{span(oracle)}, our TDCs {span(trained)}), so the cross-maze pairs hold the "
         "total down. "
         if oracle and trained
         else ""
