@@ -192,7 +192,7 @@ stages:
       - stages/agent/vec_env.py
       - stages/paper.py
       - stages/plots.py
-      - stages/runs.py
+      - stages/agent/figure.py
       - stages/task
       - stages/world/batched.py
       - stages/world/maze.py
@@ -245,7 +245,7 @@ stages:
         - stages/agent/vec_env.py
         - stages/paper.py
         - stages/plots.py
-        - stages/runs.py
+        - stages/agent/figure.py
         - stages/task
         - stages/world/batched.py
         - stages/world/maze.py
@@ -380,6 +380,8 @@ stages:
     deps:
       - stages/report.py
       - stages/runs.py
+      - stages/agent/__init__.py
+      - stages/agent/figure.py
       - stages/paper.py
       - stages/plots.py
       - reports/encoders

@@ -16,6 +16,7 @@ import statistics
 from collections.abc import Callable
 from pathlib import Path
 
+from stages.agent.figure import curves_png
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
 from stages.plots import PALETTE, Figure, Series, line_panels
@@ -209,17 +210,6 @@ def comparison_png(experiment: Path, path: Path) -> Figure:
     return figure
 
 
-def agent_curves_png(path: Path, rows: list[dict], title: str) -> Figure:
-    """An agent run's figure (the agent stage's curves.png): steps per solved maze and max checkpoint
-    crossed against timesteps."""
-    columns = {"mean_steps_per_maze": "mean steps per solved maze", "max_checkpoint": "max checkpoint crossed"}
-    panels = [
-        (label, [Series([(r["timesteps"], r[col]) for r in rows if r[col] is not None])])
-        for col, label in columns.items()
-    ]
-    return line_panels(path, title, panels, "timesteps", x_max=max((r["timesteps"] for r in rows), default=1))
-
-
 def redraw_agent_curves(experiment: Path) -> list[Path]:
     """Every agent run's curves.png under `experiment` (<experiment>/<dataset>/...) drawn again from its
     curves.tsv (beside its metrics.json), titled as the agent stage titles it; returns the figures written."""
@@ -233,7 +223,7 @@ def redraw_agent_curves(experiment: Path) -> list[Path]:
             continue  # not an agent's curves (an encoder's: per epoch)
         name = tsv.relative_to(experiment).parts[0]  # <experiment>/<dataset>/...: the dataset's name
         title = f"{name}, {metrics['reward']} reward, checkpoints every {metrics['checkpoint_every']}"
-        agent_curves_png(tsv.with_suffix(".png"), rows, title)
+        curves_png(tsv.with_suffix(".png"), rows, title)
         written.append(tsv.with_suffix(".png"))
     return written
 

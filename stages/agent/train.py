@@ -34,6 +34,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
 from stages import paper
+from stages.agent.figure import curves_png
 from stages.agent.model_file import policy_kwargs, run_record, save_model, schedules
 from stages.agent.resume import discard_resume, load_resume, save_resume
 from stages.agent.rollout import heldout_ids, play, ppo_policy, run_figures, sequences_condition
@@ -43,7 +44,6 @@ from stages.errors import InputError
 from stages.params import AgentParams, DatasetParams, PairsParams, ParamsError, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.records import read_frames, read_mazes, split_ranges
-from stages.runs import agent_curves_png
 from stages.runtime import cpu_has_bf16, fingerprint, resolve_device
 from stages.task import MazeSequence
 from stages.task.rewards import reward_encoder, reward_parser, task_env
@@ -399,7 +399,7 @@ def run_agent(
         report_dir.mkdir(parents=True, exist_ok=True)
         write_curves(report_dir / "curves.tsv", rows)
         title = f"{dataset_name}, {reward} reward, checkpoints every {checkpoint_every}"
-        agent_curves_png(report_dir / "curves.png", rows, title)
+        curves_png(report_dir / "curves.png", rows, title)
         metrics = agent_metrics(rows, mazes.expert_length.to_numpy(), dataset, reward, checkpoint_every)
         metrics["task"] = task_figures(env.env)
         metrics["timing"] = {
