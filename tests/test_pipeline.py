@@ -5,6 +5,7 @@ remote restoring a deleted output byte for byte. The slowest test (about a minut
 
 import csv
 import io
+import json
 import os
 import re
 import shutil
@@ -105,10 +106,24 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
     assert {r["params.yaml:checkpoint_every"] for r in shown} == {"4", "8"}  # the baseline and the experiment
     assert all(r["tdc_test_accuracy.maze16_10k"] for r in shown)  # summary.json's headline numbers
 
+    # The experiment's runs as run folders of a committed experiment (stages/collect.py) and its runs.tsv.
+    every8 = repo / "reports/experiments/every8"
+    sh(repo, "python", "-m", "stages.collect", str(every8), "--variant", "every8")
+    rows = list(csv.DictReader(open(every8 / "runs.tsv"), delimiter="\t"))
+    assert sorted((r["dataset"], r["reward"]) for r in rows) == sorted(
+        (d, r) for d in ("maze8_10k", "maze16_10k") for r in ("sparse", "tdc", "vae")
+    )  # fmt: skip
+    run_json = json.loads((every8 / "maze16_10k/tdc/every8_seed0/run.json").read_text())
+    agent = json.loads((every8 / "maze16_10k/tdc/every8_seed0/agent/metrics.json").read_text())
+    assert agent["checkpoint_every"] == 8 and run_json["experiment"] in sh(repo, "dvc", "exp", "list", "--name-only")
+    assert (every8 / "maze16_10k/tdc/every8_seed0/eval/metrics.json").exists()
+
     # A retrained TDC reruns what reads it: analyses, the TDC agents and their rollouts, not the others.
     exp = ran(sh(repo, "dvc", "exp", "run", "-S", "tdc.seed=1"))
     assert sorted({s.split("@")[0] for s in exp}) == ["agent", "analysis", "evaluate", "report", "tdc"]
     assert {s.split("@")[1] for s in exp if s.startswith(("agent", "evaluate"))} == {"maze8_10k-tdc", "maze16_10k-tdc"}
+    both = run(repo, "python", "-m", "stages.collect", str(every8), "--variant", "every8")  # two runs of seed 0
+    assert both.returncode and "seed 0: in both" in both.stderr, both.stderr
 
     remote = tmp_path / "remote"
     sh(repo, "dvc", "remote", "add", "-d", "local", str(remote))

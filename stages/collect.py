@@ -1,0 +1,125 @@
+"""Queued DVC experiments (`dvc exp run --queue`) as run folders of one committed experiment.
+
+Each experiment's agent runs (every dataset of its `agent.datasets` × every reward it trained)
+become `<out>/<dataset>/<reward>/<variant>_seed<agent.seed>/`, the run folder `stages/runs.py`
+reads: `run.json` (dataset, reward, variant, seed, the encoder's md5, the experiment's name and
+commit), `agent/` and `eval/` (the stages' reports at that commit), `model.zip` (from DVC's cache).
+Then `runs.tsv` and the comparison figures are written.
+
+    dvc exp run --queue -S agent.seed=1 ... ; dvc queue start --jobs 2    # the grid
+    python -m stages.collect reports/experiments/default_seeds --variant default            # every experiment
+    python -m stages.collect reports/experiments/default_seeds --variant default HEAD exp-a exp-b
+                        # these (a git revision too: HEAD holds the committed `dvc repro` runs, seed 0)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import yaml
+
+from stages.encoders.kinds import PAYING
+from stages.errors import BadFileError, run_cli
+from stages.paths import DatasetPaths
+from stages.runs import comparison_png, write_runs
+
+
+def git(*args: str, binary: bool = False):
+    done = subprocess.run(["git", *args], capture_output=True, check=False)
+    if done.returncode:
+        raise BadFileError(f"git {' '.join(args)}: {done.stderr.decode().strip()}")
+    return done.stdout if binary else done.stdout.decode()
+
+
+def experiments() -> dict[str, str]:
+    """Every DVC experiment of the repository: name → its commit."""
+    out = {}
+    for line in git("for-each-ref", "--format=%(refname) %(objectname)", "refs/exps").splitlines():
+        ref, sha = line.split()
+        if ref.count("/") >= 4:  # refs/exps/<2>/<38>/<name>; not refs/exps/celery/... bookkeeping
+            out[ref.rsplit("/", 1)[1]] = sha
+    return out
+
+
+def tracked_files(sha: str, folder: Path) -> list[str]:
+    return git("ls-tree", "-r", "--name-only", sha, folder.as_posix()).splitlines()
+
+
+def collect_run(sha: str, name: str, dataset: str, reward: str, variant: str, seed: int, out: Path) -> Path:
+    """One agent run of experiment `name` (commit `sha`) as a run folder under `out`, written beside it
+    and then renamed into place."""
+    import dvc.api
+
+    paths = DatasetPaths(dataset)
+    folder = out / dataset / reward / f"{variant}_seed{seed}"
+    staging = folder.with_name(folder.name + ".partial")
+    shutil.rmtree(staging, ignore_errors=True)
+    for sub, source in (("agent", paths.agent_reports(reward)), ("eval", paths.eval_reports(reward))):
+        for f in tracked_files(sha, source):
+            target = staging / sub / Path(f).relative_to(source)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(git("show", f"{sha}:{f}", binary=True))
+    (staging / "model.zip").write_bytes(dvc.api.read(paths.agent_model(reward).as_posix(), rev=sha, mode="rb"))
+    encoder = None
+    if reward != "sparse":
+        encoder = hashlib.md5(dvc.api.read(paths.encoder(reward).as_posix(), rev=sha, mode="rb")).hexdigest()
+    run = {"dataset": dataset, "reward": reward, "variant": variant, "seed": seed, "encoder_md5": encoder,
+           "experiment": name, "commit": sha}  # fmt: skip
+    (staging / "run.json").write_text(json.dumps(run, indent=1) + "\n")
+    shutil.rmtree(folder, ignore_errors=True)
+    staging.rename(folder)
+    return folder
+
+
+def collect(out: Path, variant: str, names: list[str] | None = None) -> list[Path]:
+    """The named experiments (default: all) as run folders under `out`; then its runs.tsv and figures."""
+    found = experiments()
+    for name in names or []:
+        if name not in found:  # a git revision instead (e.g. HEAD: the committed `dvc repro` runs)?
+            try:
+                found[name] = git("rev-parse", "--verify", "--quiet", f"{name}^{{commit}}").strip()
+            except BadFileError:
+                raise BadFileError(f"{name}: neither a DVC experiment ({sorted(found)}) nor a git revision") from None
+    planned, source = [], {}  # every run first: a clash stops the command before it writes anything
+    for name in names or sorted(found):
+        sha = found[name]
+        params = yaml.safe_load(git("show", f"{sha}:params.yaml"))
+        seed = params["agent"]["seed"]
+        for dataset in params["agent"]["datasets"]:
+            for reward in ("sparse", *PAYING):
+                if not tracked_files(sha, DatasetPaths(dataset).agent_reports(reward)):
+                    continue
+                key = (dataset, reward, seed)
+                if key in source:
+                    raise BadFileError(f"{dataset} {reward} seed {seed}: in both {source[key]} and {name}; "
+                                       "one variant takes one run per seed")  # fmt: skip
+                source[key] = name
+                planned.append((sha, name, dataset, reward, seed))
+    folders = [
+        collect_run(sha, name, dataset, reward, variant, seed, out) for sha, name, dataset, reward, seed in planned
+    ]
+    if not folders:
+        raise BadFileError(f"{out}: the experiments {names or sorted(found)} hold no agent runs")
+    write_runs(out)
+    comparison_png(out, out / "comparison.png")
+    return folders
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("out", type=Path, help="the experiment's folder, e.g. reports/experiments/default_seeds")
+    parser.add_argument("--variant", required=True, help="the runs' variant name in runs.tsv, e.g. default")
+    parser.add_argument("names", nargs="*", help="DVC experiments (`dvc exp show`) or git revisions; default: all exps")
+    args = parser.parse_args(argv)
+    folders = collect(args.out, args.variant, args.names or None)
+    print(f"{args.out}: {len(folders)} runs collected; {args.out / 'runs.tsv'} lists them")
+
+
+if __name__ == "__main__":
+    run_cli(main)
