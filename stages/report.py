@@ -205,7 +205,7 @@ def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, la
         for reward, (name, color) in REWARDS.items()
         if (curves := runs[reward][1])
     ]
-    lines = [s for s in lines if s.points]
+    lines = [s for s in lines if s.points and max(y for _, y in s.points) >= 0]  # −1: none (sparse: no checkpoint)
     if not lines:
         return False  # nothing to draw: no run has the figure (e.g. no maze solved)
     references = tuple(
