@@ -220,7 +220,8 @@ def run_evaluate(
     t0 = time.perf_counter()
     torch.set_num_threads(1)  # batches of a few hundred observations: one thread is as fast
     model = load_agent(model_path, dataset, reward, checkpoint_every)
-    task = task.model_copy(update={"observe_state": bool(model.maze_run.get("observe_state"))})  # as it was trained
+    observed = {key: bool(model.maze_run.get(key)) for key in ("observe_state", "goal_frame")}
+    task = task.model_copy(update=observed)  # what the policy sees, as it was trained
     conditions, seen = build_conditions(dataset, reward, checkpoint_every, task, pairs, params, demos_dir, encoder_path)
     episodes = evaluate_agent(conditions, lambda c: ppo_policy(model, c), progress)
     play_seconds = time.perf_counter() - t0

@@ -137,6 +137,9 @@ class TaskParams(Section):
         0.0, ge=0.0, le=100.0, description="potential-based shaping γΦ(s′) − Φ(s), Φ = −‖φ(s) − φ(goal)‖ (0: off)"
     )
     observe_state: bool = Field(False, description="the policy also sees φ(s), its own state's embedding")
+    goal_frame: bool = Field(
+        False, description="the policy also sees the next checkpoint's frame of the expert video, not only its φ"
+    )
     time_limit: int = Field(100, ge=1, le=100_000, description="steps allowed to the next checkpoint (sparse: goal)")
     goal_reward: float = Field(0.0, ge=0.0, description="embedding reward: extra pay per maze goal (the paper: none)")
     embed_batch: int = Field(4096, ge=1, le=1_000_000, description="frames per encoder call (memory, not results)")

@@ -68,32 +68,38 @@ def test_sparse_policy_sees_the_grid_only_and_embedding_policies_the_goal(world)
     assert make_ppo(tdc, TINY).policy.features_extractor.features_dim == 16 + 8
 
 
-def grid_goal_space(size=8, d=8):
+def grid_goal_space(size=8, d=8, goal_frame=False):
     from gymnasium import spaces
 
-    return spaces.Dict(
-        {"grid": spaces.Box(0, 255, (3, size, size), np.uint8), "goal": spaces.Box(-1, 1, (d,), np.float32)}
-    )
+    grid = spaces.Box(0, 255, (3, size, size), np.uint8)
+    observed = {"grid": grid, "goal": spaces.Box(-1, 1, (d,), np.float32)}
+    return spaces.Dict({**observed, "goal_frame": grid} if goal_frame else observed)
+
+
+def random_grid(b, size):
+    return torch.stack([torch.randint(0, v, (b, size, size)) for v in (11, 6, 4)], dim=1).float()
 
 
 def random_obs(b=4, size=8, d=8):
-    grid = torch.stack([torch.randint(0, v, (b, size, size)) for v in (11, 6, 4)], dim=1).float()
-    return {"grid": grid, "goal": torch.randn(b, d)}
+    return {"grid": random_grid(b, size), "goal": torch.randn(b, d), "goal_frame": random_grid(b, size)}
 
 
 NET_VARIANTS = [
     dict(net="patch"), dict(net="conv"), dict(net="paper"), dict(net="patch", goal_input="gru"),
-    dict(net="paper", goal_input="gru", goal_norm="unit"),
+    dict(net="paper", goal_input="gru", goal_norm="unit"), dict(net="patch", goal_frame=True),
+    dict(net="conv", goal_frame=True),
 ]  # fmt: skip
 
 
-@pytest.mark.parametrize("kw", NET_VARIANTS, ids=lambda kw: "-".join(kw.values()))
+@pytest.mark.parametrize("kw", NET_VARIANTS, ids=lambda kw: "-".join(str(v) for v in kw.values()))
 def test_the_extractor_in_bf16_is_the_fp32_one_rounded(kw):
     from stages.agent.policy import GridGoalExtractor
 
+    kw = dict(kw)
+    space = grid_goal_space(goal_frame=kw.pop("goal_frame", False))
     torch.manual_seed(0)
-    fp32 = GridGoalExtractor(grid_goal_space(), **kw)
-    bf16 = GridGoalExtractor(grid_goal_space(), **kw, bf16=True)
+    fp32 = GridGoalExtractor(space, **kw)
+    bf16 = GridGoalExtractor(space, **kw, bf16=True)
     bf16.load_state_dict(fp32.state_dict())
     obs = random_obs()
     out = bf16(obs)
@@ -132,7 +138,7 @@ def test_the_paper_net_is_its_embedding_and_stride_2_convolutions(size):
     x = torch.cat([e(codes[:, c]) for c, e in enumerate(embed)], dim=-1).permute(0, 3, 1, 2)
     for conv in convs:
         x = torch.relu(conv(x))
-    torch.testing.assert_close(ours.grid_features(obs["grid"]), x.permute(0, 2, 3, 1), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(ours.grid_features(obs), x.permute(0, 2, 3, 1), atol=1e-5, rtol=1e-5)
 
 
 def test_the_unit_goal_is_centred_and_normalised_and_the_gru_reads_it():

@@ -126,6 +126,37 @@ def test_the_policy_sees_its_own_embedding_when_asked(tiny8, tmp_path):
     assert m["task"]["start"] == "first" and m["timesteps"] == 128
 
 
+def test_the_policy_sees_the_next_checkpoints_frame_when_asked(tiny8, tmp_path):
+    import torch
+
+    from stages.agent.model_file import read_run_record
+
+    ds, demos, encoder = tiny8
+    task = TaskParams(goal_frame=True, time_limit=10)
+    env = make_env(ds, "tdc", 4, task, 2, demos, encoder, pairs=PAIRS)
+    obs = env.reset()
+    frames = env.env.seq.checkpoint_obs
+    assert set(obs) == {"grid", "goal", "goal_frame"} and obs["goal_frame"].shape == (2, 8, 8, 3)
+    np.testing.assert_array_equal(obs["goal_frame"], frames[env.env.pointer])
+    for a in env.env.seq.expert_actions[:9]:  # past two checkpoints: the frame follows the pointer
+        obs, *_ = env.step(np.array([a, a]))
+    assert (env.env.pointer == 2).all()
+    np.testing.assert_array_equal(obs["goal_frame"], frames[[2, 2]])
+    with pytest.raises(ValueError, match="need checkpoints"):
+        make_env(ds, "sparse", 4, task, 2, demos, None)
+    m = run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep",
+                  pairs=PAIRS)  # fmt: skip
+    assert m["timesteps"] == 128 and read_run_record(tmp_path / "model.zip")["goal_frame"] is True
+    from stages.agent.model_file import load_model
+
+    model = load_model(tmp_path / "model.zip")
+    obs_t, _ = model.policy.obs_to_tensor(env.reset())
+    moved = {**obs_t, "goal_frame": obs_t["goal_frame"].flip(2)}
+    with torch.no_grad():
+        extract = model.policy.features_extractor
+        assert not torch.allclose(extract(obs_t), extract(moved))  # the frame reaches the features
+
+
 def test_the_agent_logs_its_held_out_share(tiny8, tmp_path):
     ds, demos, encoder = tiny8
     check = HeldoutCheck(ds, "tdc", 4, TaskParams(time_limit=5), PAIRS, demos, encoder, 2)

@@ -60,14 +60,15 @@ def same(kernel, ref, where):
     start=st.sampled_from(["first", "random"]),
     shaping=st.sampled_from([0.0, 0.0, 0.5]),
     observe_state=st.booleans(),
+    goal_frame=st.booleans(),
     time_limit=st.sampled_from([2, 6, 40]),
     goal_reward=st.sampled_from([0.0, 0.5]),
     guide=st.floats(0.0, 1.0),
     seed=st.integers(0, 2**16),
 )
 def test_the_kernel_follows_the_reference(
-    worlds, size, reward, every, tau, tau_fraction, norm, window, start, shaping, observe_state, time_limit,
-    goal_reward, guide, seed,
+    worlds, size, reward, every, tau, tau_fraction, norm, window, start, shaping, observe_state, goal_frame,
+    time_limit, goal_reward, guide, seed,
 ):  # fmt: skip
     demos, mazes = worlds[size]
     seq = MazeSequence.from_demos(demos, size, every)
@@ -75,6 +76,7 @@ def test_the_kernel_follows_the_reference(
     task = TaskParams(
         tau=tau, tau_fraction=tau_fraction, embedding_norm=norm, window=window, start=start, time_limit=time_limit,
         goal_reward=goal_reward, shaping=shaping if embedding else 0.0, observe_state=observe_state and embedding,
+        goal_frame=goal_frame and embedding,
     )  # fmt: skip
     encoder = exact if embedding else None
     env = MazeSequenceEnv(seq, 1, reward, encoder, task, gamma=0.9)

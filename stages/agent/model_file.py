@@ -73,14 +73,16 @@ RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf1
 
 def run_record(
     dataset: str, grid_size: int, reward: str, every: int, params: AgentParams, bf16: bool, goal_dim,
-    observe_state: bool = False,
+    observe_state: bool = False, goal_frame: bool = False,
 ):  # fmt: skip
     """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file
-    (`observe_state`: the policy also sees φ(s); files from before it lack the key, meaning no)."""
+    (`observe_state`, `goal_frame`: the policy also sees φ(s), the checkpoint's frame; files from before
+    them lack the keys, meaning no)."""
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
         "policy": params.policy.model_dump(), "bf16": bf16, "goal_dim": goal_dim,
         "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": observe_state,
+        "goal_frame": goal_frame,
     }  # fmt: skip
 
 
@@ -92,6 +94,8 @@ def rebuilt_objects(run: dict) -> dict:
         obs["goal"] = spaces.Box(-np.inf, np.inf, (run["goal_dim"],), dtype=np.float32)
         if run.get("observe_state"):
             obs["state"] = obs["goal"]
+        if run.get("goal_frame"):
+            obs["goal_frame"] = obs["grid"]
     agent = AgentParams(learning_rate=run["learning_rate"], clip_range=run["clip_range"])
     return {
         "policy_class": MultiInputActorCriticPolicy,

@@ -16,6 +16,9 @@ Shapes (B observations, W = grid size, d = embedding size):
              L2-normalised first, as the paper's embedding network outputs φ
     state    float[B, d], the agent's own φ(s) (`task.observe_state`), normed as the goal and joined to
              it: [goal, state] takes the goal's place below
+    goal_frame float[B, 3, W, W], the next checkpoint's frame of the video (`task.goal_frame`): its codes
+             one-hot beside the grid's, 42 planes per cell, so that the grid net's first layer sees in
+             each cell both where the agent is and where the video has it next
     goal_input "concat": out = [grid features, ReLU(Linear(goal) → goal_features)]
     goal_input "gru" (the paper's "hidden state set to the next checkpoint embedding"):
              out = GRUCell(input = grid features, state = Linear(goal) → hidden): the goal gates the
@@ -102,6 +105,9 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         if size % 4:
             raise ValueError(f"grid side {size}: two halvings need a multiple of 4")
         has_goal = "goal" in observation_space.spaces
+        #: Frames one-hot side by side in each cell: the grid, and the goal frame where observed.
+        self.frames = ("grid", "goal_frame") if "goal_frame" in observation_space.spaces else ("grid",)
+        self.planes = planes = ONE_HOT * len(self.frames)
         features = hidden + (goal_features if has_goal and goal_input == "concat" else 0)
         super().__init__(observation_space, features)
         self.net, self.goal_input, self.goal_norm = net, goal_input, goal_norm
@@ -109,22 +115,23 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         # alike, so that PPO's first-epoch probability ratio is 1.
         self.dtype = torch.bfloat16 if bf16 else torch.float32
         # A code's one-hot plane in each channel's block (the three channels' planes side by side).
-        self.register_buffer("offsets", torch.tensor(OFFSETS), persistent=False)
+        offsets = [o + ONE_HOT * f for f in range(len(self.frames)) for o in OFFSETS]
+        self.register_buffer("offsets", torch.tensor(offsets), persistent=False)
         if net == "patch":
             c1, c2 = channels
-            self.cells = nn.Sequential(nn.Linear(4 * ONE_HOT, c1), nn.ReLU())
+            self.cells = nn.Sequential(nn.Linear(4 * planes, c1), nn.ReLU())
             self.quads = nn.Sequential(nn.Linear(4 * c1, c2), nn.ReLU())
             flat = c2 * (size // 4) ** 2
         elif net == "conv":
             c1, c2 = channels
             self.convs = nn.Sequential(
-                nn.Conv2d(ONE_HOT, c1, 3, padding=1), nn.ReLU(),
+                nn.Conv2d(planes, c1, 3, padding=1), nn.ReLU(),
                 nn.Conv2d(c1, c2, 3, stride=2, padding=1), nn.ReLU(),
                 nn.Conv2d(c2, c2, 3, stride=2, padding=1), nn.ReLU(),
             )  # fmt: skip
             flat = c2 * (size // 4) ** 2
         else:
-            widths, side = (ONE_HOT, *channels), size
+            widths, side = (planes, *channels), size
             self.strided = nn.ModuleList(nn.Linear(9 * a, b) for a, b in zip(widths, widths[1:]))
             for _ in channels:
                 side = (side + 1) // 2
@@ -140,13 +147,13 @@ class GridGoalExtractor(BaseFeaturesExtractor):
                 self.gru = nn.GRUCell(hidden, hidden)
 
     def one_hot(self, codes: torch.Tensor) -> torch.Tensor:
-        """int[..., 3] codes → [..., 21] one-hot planes (the extractor's dtype)."""
-        out = torch.zeros(*codes.shape[:-1], ONE_HOT, device=codes.device, dtype=self.dtype)
+        """int[..., 3·F] codes of F frames → [..., 21·F] one-hot planes (the extractor's dtype)."""
+        out = torch.zeros(*codes.shape[:-1], self.planes, device=codes.device, dtype=self.dtype)
         return out.scatter_(-1, codes + self.offsets, 1.0)
 
-    def grid_features(self, grid: torch.Tensor) -> torch.Tensor:
+    def grid_features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """The grid net's output, float[B, ...] (`fc` flattens it)."""
-        codes = grid.long().permute(0, 2, 3, 1)  # [B, W, W, 3], channels last
+        codes = torch.cat([obs[f] for f in self.frames], dim=1).long().permute(0, 2, 3, 1)  # [B, W, W, 3·F]
         if self.net == "conv":
             return self.convs(self.one_hot(codes).permute(0, 3, 1, 2))
         if self.net == "paper":
@@ -156,7 +163,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
             return x
         # The codes (small) go to patch order first, so the one-hot is built where the matmul reads it.
         b, w = codes.shape[0], codes.shape[1]
-        one_hot = self.one_hot(patches(codes).view(b, w // 2, w // 2, 4, 3)).flatten(3)  # [B, W/2, W/2, 84]
+        one_hot = self.one_hot(patches(codes).view(b, w // 2, w // 2, 4, codes.shape[3])).flatten(3)  # [.., 84·F]
         return self.quads(patches(self.cells(one_hot)))
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -164,7 +171,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
             return self._features(obs).float()
 
     def _features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        features = self.fc(self.grid_features(obs["grid"]))
+        features = self.fc(self.grid_features(obs))
         if self.goal_net is None:
             return features
         norm = unit_goal if self.goal_norm == "unit" else (lambda x: x)

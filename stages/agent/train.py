@@ -354,6 +354,7 @@ def run_agent(
             bf16,
             goal and goal.shape[0],
             task.observe_state,
+            task.goal_frame,
         )
         setup_seconds = time.perf_counter() - t0
 

@@ -26,7 +26,8 @@ checkpoint paid and no goal reached (for sparse: no goal reached).
 
 Observation: Dict(grid = uint8[W, W, 3] minigrid full-grid encoding, goal = float32[d] the next
 checkpoint's φ, zeros once none is left; with `task.observe_state` also state = float32[d], the
-agent's own φ(s)); `sparse` has `grid` only. φ runs once per distinct state (`cache.py`), in few
+agent's own φ(s); with `task.goal_frame` also goal_frame = uint8[W, W, 3], the next checkpoint's
+frame of the video, zeros once none is left); `sparse` has `grid` only. φ runs once per distinct state (`cache.py`), in few
 calls: the first time an agent enters a maze, every state of its start room is encoded at once
 (`sequence.start_room_states`, in batches of `TABLE_BATCH`); later a new state is encoded with its
 three turned twins. An encoder call has a fixed cost several times that of a frame, and a learning
@@ -129,8 +130,10 @@ class MazeSequenceEnv(VectorEnv):
             raise ValueError("reward = 'embedding' needs an encoder (frames uint8[N, W, W, 3] -> float32[N, d])")
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r}: must be a positive integer")
-        if reward == "sparse" and (task.shaping > 0 or task.observe_state):
-            raise ValueError("task.shaping and task.observe_state need embeddings: not with the sparse reward")
+        if reward == "sparse" and (task.shaping > 0 or task.observe_state or task.goal_frame):
+            raise ValueError(
+                "task.shaping, task.observe_state and task.goal_frame need checkpoints: not with the sparse reward"
+            )
         self.seq, self.reward_kind, self._embedding, self.task = sequence, reward, reward == "embedding", task
         self.gamma = float(gamma)
         n, w = num_envs, sequence.size
@@ -163,6 +166,9 @@ class MazeSequenceEnv(VectorEnv):
             observed = {"grid": grid, "goal": embedding_space}
             if task.observe_state:
                 observed["state"] = embedding_space
+            if task.goal_frame:
+                observed["goal_frame"] = grid
+                self.checkpoint_frames = np.concatenate([sequence.checkpoint_obs, np.zeros((1, w, w, 3), np.uint8)])
             self.single_observation_space = spaces.Dict(observed)
         else:
             self.encoder, self.single_observation_space = None, spaces.Dict({"grid": grid})
@@ -182,7 +188,7 @@ class MazeSequenceEnv(VectorEnv):
         self._num_ended = 0  # episodes that ended on the last step
         self._potential = np.zeros(n)  # shaping's Φ of each env's current state
         # What the step reads of `task` beyond the kernels' rule (plain attributes: a step is ~16 µs).
-        self._shaping = task.shaping
+        self._shaping, self._goal_frame = task.shaping, task.goal_frame
         self._uses_state = self._embedding and (task.observe_state or task.shaping > 0)
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
@@ -333,6 +339,8 @@ class MazeSequenceEnv(VectorEnv):
         obs = {"grid": self.batch.obs.copy()}
         if self._embedding:
             obs["goal"] = self.checkpoint_emb[self.pointer]
+            if self.task.goal_frame:
+                obs["goal_frame"] = self.checkpoint_frames[self.pointer]
             if self._uses_state:
                 phi = self.state_embeddings()
                 self._potential[envs] = self._potentials(phi)[envs]
@@ -370,5 +378,7 @@ class MazeSequenceEnv(VectorEnv):
                 self._potential[:] = potential
             if self.task.observe_state:
                 obs["state"] = phi
+        if self._goal_frame:
+            obs["goal_frame"] = self.checkpoint_frames[self.pointer]
         infos = self._infos(counts, scores, endings)
         return obs, scores[REWARD], endings[OUT_TERMINATED], endings[OUT_TRUNCATED], infos

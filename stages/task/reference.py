@@ -143,6 +143,9 @@ class ReferenceTask:
             )
             if self.task.observe_state:
                 out["state"] = self.phi(self.obs)
+            if self.task.goal_frame:
+                frames = self.seq.checkpoint_obs
+                out["goal_frame"] = frames[self.pointer] if self.pointer < c else np.zeros_like(frames[0])
         return out
 
     def info(self, end=False):
