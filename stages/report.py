@@ -129,7 +129,9 @@ def figure7(params: Params, root: Path, out: Path) -> str:
         for metric, col in (("accuracy", "acc"), ("loss", "loss")):
             lines = [Series([(r["epoch"], r[f"{split}_{col}"]) for r in rows], color, label=split)
                      for split, color in (("train", BLUE), ("val", ORANGE))]  # fmt: skip
-            panels.append((f"{name} {metric}", lines))
+            paper = TABLE1.get((16, ds.mazes)) if metric == "accuracy" else None
+            references = (Reference(paper, f"the paper's test accuracy: {paper:.0%}"),) if paper else ()
+            panels.append(Panel(f"{name} {metric}", lines, references))
     if not panels:
         return "_No 16×16 TDC was trained._"
     line_panels(out / "figure7_tdc_training.png", "Figure 7: 16x16 TDC training", panels, "epoch")

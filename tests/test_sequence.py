@@ -35,8 +35,8 @@ class Projection:
         return z / np.linalg.norm(z, axis=1, keepdims=True)
 
 
-def make(demo_dirs, size, every=4, n=1, reward="embedding", **kw):
-    seq = MazeSequence.from_demos(demo_dirs[size], size, every)
+def make(demo_dirs, size, every=4, n=1, reward="embedding", goal_checkpoints=False, **kw):
+    seq = MazeSequence.from_demos(demo_dirs[size], size, every, goal_checkpoints=goal_checkpoints)
     enc = Projection(size) if reward == "embedding" else None
     return seq, MazeSequenceEnv(seq, n, reward, enc, TaskParams(**kw))
 
@@ -48,9 +48,15 @@ def play(env, actions):
     return out
 
 
-@pytest.mark.parametrize("size, every", [(8, 1), (8, 4), (16, 4), (16, 8)])
-def test_expert_collects_every_checkpoint(demo_dirs, size, every):
-    seq, env = make(demo_dirs, size, every, tau=1e-6, goal_reward=0.5)
+@pytest.mark.parametrize("size, every, goals", [(8, 1, False), (8, 4, False), (16, 4, False), (16, 8, False),
+                                                (8, 4, True), (16, 8, True)])  # fmt: skip
+def test_expert_collects_every_checkpoint(demo_dirs, size, every, goals):
+    seq, env = make(demo_dirs, size, every, tau=1e-6, goal_reward=0.5, goal_checkpoints=goals)
+    frames = read_frames(demo_dirs[size] / "frames.parquet")
+    last = np.append(np.flatnonzero(np.diff(frames.maze_id)), len(frames) - 1)  # each maze's last frame
+    paper = np.arange(every, len(frames), every)
+    want = np.union1d(paper, last) if goals else paper  # with goals: every maze's goal frame too, each once
+    np.testing.assert_array_equal(seq.checkpoint_frame, want)
     obs, _ = env.reset()
     assert env.observation_space.contains(obs)
     mazes = read_mazes(demo_dirs[size] / "mazes.parquet")
@@ -250,7 +256,7 @@ def test_bad_input_names_the_value(demo_dirs, tmp_path):
         MazeSequenceEnv(seq, 1, "dense", enc)
     with pytest.raises(ValueError, match="needs an encoder"):
         MazeSequenceEnv(seq, 1, "embedding")
-    with pytest.raises(ValueError, match="shaping and task.observe_state need embeddings"):
+    with pytest.raises(ValueError, match="task.shaping, task.observe_state and task.goal_frame need checkpoints"):
         MazeSequenceEnv(seq, 1, "sparse", task=TaskParams(shaping=1.0))
     with pytest.raises(ValueError, match=r"encoder returned shape \(1,\)"):
         MazeSequenceEnv(seq, 1, "embedding", lambda f: np.zeros(len(f), np.float32))

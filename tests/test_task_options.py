@@ -119,7 +119,7 @@ def test_the_policy_sees_its_own_embedding_when_asked(tiny8, tmp_path):
     obs = env.reset()
     assert set(obs) == {"grid", "goal", "state"} and obs["state"].shape == obs["goal"].shape
     np.testing.assert_array_equal(obs["state"], env.env.state_embeddings())
-    with pytest.raises(ValueError, match="need embeddings"):
+    with pytest.raises(ValueError, match="need checkpoints"):
         make_env(ds, "sparse", 4, task, 2, demos, None)
     m = run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep",
                   pairs=PAIRS)  # fmt: skip

@@ -61,6 +61,7 @@ def same(kernel, ref, where):
     shaping=st.sampled_from([0.0, 0.0, 0.5]),
     observe_state=st.booleans(),
     goal_frame=st.booleans(),
+    goal_checkpoints=st.booleans(),
     time_limit=st.sampled_from([2, 6, 40]),
     goal_reward=st.sampled_from([0.0, 0.5]),
     guide=st.floats(0.0, 1.0),
@@ -68,10 +69,10 @@ def same(kernel, ref, where):
 )
 def test_the_kernel_follows_the_reference(
     worlds, size, reward, every, tau, tau_fraction, norm, window, start, shaping, observe_state, goal_frame,
-    time_limit, goal_reward, guide, seed,
+    goal_checkpoints, time_limit, goal_reward, guide, seed,
 ):  # fmt: skip
     demos, mazes = worlds[size]
-    seq = MazeSequence.from_demos(demos, size, every)
+    seq = MazeSequence.from_demos(demos, size, every, goal_checkpoints=goal_checkpoints)
     embedding = reward == "embedding"
     task = TaskParams(
         tau=tau, tau_fraction=tau_fraction, embedding_norm=norm, window=window, start=start, time_limit=time_limit,

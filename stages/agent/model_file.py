@@ -77,12 +77,13 @@ def run_record(
 ):  # fmt: skip
     """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file
     (`observe_state`, `goal_frame`: the policy also sees φ(s), the checkpoint's frame; files from before
-    them lack the keys, meaning no)."""
+    them lack the keys, meaning no, and `goal_frame` is written only when set, so that a model of the
+    paper's task has the same bytes as before the option)."""
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
         "policy": params.policy.model_dump(), "bf16": bf16, "goal_dim": goal_dim,
         "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": observe_state,
-        "goal_frame": goal_frame,
+        **({"goal_frame": True} if goal_frame else {}),
     }  # fmt: skip
 
 

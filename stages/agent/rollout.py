@@ -84,7 +84,8 @@ def sequences_condition(
     envs, videos, rows = [], [], []
     for ids in id_lists:
         video, maze_rows = select_mazes(frames, mazes, ids)
-        seq = MazeSequence.from_frames(video, maze_rows, dataset.grid_size, checkpoint_every, where)
+        seq = MazeSequence.from_frames(video, maze_rows, dataset.grid_size, checkpoint_every, where,
+                                       task.goal_checkpoints)  # fmt: skip
         envs.append(task_env(seq, encoder, task, len(seeds)))
         videos.append(video)
         rows.append(maze_rows)

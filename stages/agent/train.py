@@ -83,7 +83,7 @@ def make_env(
     the agent's (for shaping), `pairs` the split that `task.start: random` trains within."""
     encoder = reward_encoder(dataset, reward, encoder_path)
     keep = training_mazes(task, pairs or PairsParams(), read_mazes(Path(demos_dir) / "mazes.parquet"))
-    sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every, keep)
+    sequence = MazeSequence.from_demos(demos_dir, dataset.grid_size, checkpoint_every, keep, task.goal_checkpoints)
     env = task_env(sequence, encoder, task, n_envs, gamma)
     return SB3VecEnv(env, bootstrap_truncation=truncation == "bootstrap")
 

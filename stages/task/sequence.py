@@ -1,6 +1,8 @@
 """The maze-sequence task's data: a demos dataset as the task plays it (the paper's "one long video").
 
-Frame (k + 1)·`checkpoint_every` of the flattened expert video is checkpoint k, k = 0 … C − 1; each
+Frame (k + 1)·`checkpoint_every` of the flattened expert video is checkpoint k, k = 0 … C − 1 (with
+`goal_checkpoints`, each maze's last frame too, the agent on its goal: then the goal the agent heads
+for after a maze's last checkpoint is that maze's goal, not the next maze's first checkpoint); each
 maze's start state is where the agent enters it. `start_room_states` lists the states the task
 encodes at once when an agent first enters a maze (env.py).
 """
@@ -83,8 +85,9 @@ class MazeSequence:
 
     @classmethod
     def from_demos(
-        cls, demos_dir: str | Path, grid_size: int, checkpoint_every: int, mazes: int | None = None
-    ) -> MazeSequence:
+        cls, demos_dir: str | Path, grid_size: int, checkpoint_every: int, mazes: int | None = None,
+        goal_checkpoints: bool = False,
+    ) -> MazeSequence:  # fmt: skip
         """Read `data/demos/<dataset>/` (its first `mazes` mazes alone, if given); ValueError naming the
         problem if it does not fit."""
         demos_dir = Path(demos_dir)
@@ -94,12 +97,14 @@ class MazeSequence:
         rows = read_mazes(demos_dir / "mazes.parquet")
         if mazes is not None:
             frames, rows = select_mazes(frames, rows, np.arange(min(mazes, len(rows))))
-        return cls.from_frames(frames, rows, grid_size, checkpoint_every, str(demos_dir))
+        return cls.from_frames(frames, rows, grid_size, checkpoint_every, str(demos_dir), goal_checkpoints)
 
     @classmethod
-    def from_frames(cls, frames: Frames, mazes, grid_size: int, checkpoint_every: int, where: str) -> MazeSequence:
+    def from_frames(
+        cls, frames: Frames, mazes, grid_size: int, checkpoint_every: int, where: str, goal_checkpoints: bool = False
+    ) -> MazeSequence:
         """The task of a video in memory (`mazes`: its mazes.parquet rows, maze_id 0..K-1); `where`
-        names it in errors."""
+        names it in errors; `goal_checkpoints`: each maze's last frame is a checkpoint too."""
         if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, (int, np.integer)):
             raise ValueError(f"checkpoint_every = {checkpoint_every!r}: must be an integer >= 1")
         if checkpoint_every < 1:
@@ -125,6 +130,8 @@ class MazeSequence:
             door_pos[m, : len(doors)] = doors
             num_doors[m] = len(doors)
         ckpt = np.arange(checkpoint_every, len(frames), checkpoint_every, dtype=np.int64)
+        if goal_checkpoints:  # a maze's last frame: the one before the next maze's first (the video's last)
+            ckpt = np.union1d(ckpt, np.append(first[1:] - 1, len(frames) - 1)).astype(np.int64)
         ckpt_maze = frames.maze_id[ckpt].astype(np.int64)
         ckpt_obs = frames.obs[ckpt]
         # Each checkpoint's state, as the cache keys it: agent cell and direction,
