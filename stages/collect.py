@@ -3,7 +3,8 @@
 Each experiment's agent runs (every dataset of its `agent.datasets` × every reward it trained)
 become `<out>/<dataset>/<reward>/<variant>_seed<agent.seed>/`, the run folder `stages/runs.py`
 reads: `run.json` (dataset, reward, variant, seed, the encoder's md5, the experiment's name and
-commit), `agent/` and `eval/` (the stages' reports at that commit), `model.zip` (from DVC's cache).
+commit), `agent/` and `eval/` (the stages' reports at that commit), `model.zip` (from DVC's cache);
+each encoder once, `<out>/encoders/<dataset>/<reward>.safetensors`.
 Then `runs.tsv` and the comparison figures are written.
 
     dvc exp run --queue -S agent.seed=1 ... ; dvc queue start --jobs 2    # the grid
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import yaml
 
+from stages.atomic import atomic_path
 from stages.encoders.kinds import PAYING
 from stages.errors import BadFileError, run_cli
 from stages.paths import DatasetPaths
@@ -66,13 +68,28 @@ def collect_run(sha: str, name: str, dataset: str, reward: str, variant: str, se
     (staging / "model.zip").write_bytes(dvc.api.read(paths.agent_model(reward).as_posix(), rev=sha, mode="rb"))
     encoder = None
     if reward != "sparse":
-        encoder = hashlib.md5(dvc.api.read(paths.encoder(reward).as_posix(), rev=sha, mode="rb")).hexdigest()
+        weights = dvc.api.read(paths.encoder(reward).as_posix(), rev=sha, mode="rb")
+        encoder = hashlib.md5(weights).hexdigest()
+        keep_encoder(out / "encoders" / dataset / f"{reward}.safetensors", weights, name)
     run = {"dataset": dataset, "reward": reward, "variant": variant, "seed": seed, "encoder_md5": encoder,
            "experiment": name, "commit": sha}  # fmt: skip
     (staging / "run.json").write_text(json.dumps(run, indent=1) + "\n")
     shutil.rmtree(folder, ignore_errors=True)
     staging.rename(folder)
     return folder
+
+
+def keep_encoder(path: Path, weights: bytes, name: str) -> None:
+    """The folder's one copy of a run's encoder file (so that `stages.evaluate --encoder` re-evaluates its
+    models without the DVC cache); BadFileError if the folder already keeps another one there."""
+    if path.exists():
+        if path.read_bytes() != weights:
+            raise BadFileError(f"{path}: {name} was trained with another encoder than the folder's other runs; "
+                               "collect it into a folder of its own")  # fmt: skip
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(weights)
 
 
 def collect(out: Path, variant: str, names: list[str] | None = None) -> list[Path]:
@@ -116,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("out", type=Path, help="the experiment's folder, e.g. reports/experiments/default_seeds")
     parser.add_argument("--variant", required=True, help="the runs' variant name in runs.tsv, e.g. default")
     parser.add_argument("names", nargs="*", help="DVC experiments (`dvc exp show`) or git revisions; default: all exps")
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)  # names may follow --variant, as the docstring writes them
     folders = collect(args.out, args.variant, args.names or None)
     print(f"{args.out}: {len(folders)} runs collected; {args.out / 'runs.tsv'} lists them")
 

@@ -4,6 +4,7 @@ depends on it, `dvc metrics diff` showing the change, and `dvc push` / `dvc pull
 remote restoring a deleted output byte for byte. The slowest test (about a minute)."""
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -108,7 +109,8 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
 
     # The experiment's runs as run folders of a committed experiment (stages/collect.py) and its runs.tsv.
     every8 = repo / "reports/experiments/every8"
-    sh(repo, "python", "-m", "stages.collect", str(every8), "--variant", "every8")
+    names = sh(repo, "dvc", "exp", "list", "--name-only").split()
+    sh(repo, "python", "-m", "stages.collect", str(every8), "--variant", "every8", *names)  # names after the option
     rows = list(csv.DictReader(open(every8 / "runs.tsv"), delimiter="\t"))
     assert sorted((r["dataset"], r["reward"]) for r in rows) == sorted(
         (d, r) for d in ("maze8_10k", "maze16_10k") for r in ("sparse", "tdc", "vae")
@@ -117,6 +119,8 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
     agent = json.loads((every8 / "maze16_10k/tdc/every8_seed0/agent/metrics.json").read_text())
     assert agent["checkpoint_every"] == 8 and run_json["experiment"] in sh(repo, "dvc", "exp", "list", "--name-only")
     assert (every8 / "maze16_10k/tdc/every8_seed0/eval/metrics.json").exists()
+    kept = every8 / "encoders/maze16_10k/tdc.safetensors"  # the run's encoder, once
+    assert hashlib.md5(kept.read_bytes()).hexdigest() == run_json["encoder_md5"]
 
     # A retrained TDC reruns what reads it: analyses, the TDC agents and their rollouts, not the others.
     exp = ran(sh(repo, "dvc", "exp", "run", "-S", "tdc.seed=1"))

@@ -124,3 +124,16 @@ def test_an_agent_runs_curves_redrawn_from_its_tsv_are_the_stages_own_bytes(expe
     assert [p.relative_to(copy).as_posix() for p in written] == [f"tiny/tdc/seed{s}/agent/curves.png" for s in (0, 1)]
     for p in written:
         assert p.read_bytes() == (experiment / p.relative_to(copy)).read_bytes()
+
+
+def test_a_folder_keeps_one_encoder_per_dataset_and_reward(tmp_path):
+    from stages.collect import keep_encoder
+    from stages.errors import BadFileError
+
+    path = tmp_path / "encoders/maze8_10k/tdc.safetensors"
+    keep_encoder(path, b"weights", "exp-a")
+    keep_encoder(path, b"weights", "exp-b")  # the same file: kept once
+    assert path.read_bytes() == b"weights" and [p.name for p in path.parent.iterdir()] == ["tdc.safetensors"]
+    with pytest.raises(BadFileError, match="exp-c was trained with another encoder"):
+        keep_encoder(path, b"other", "exp-c")
+    assert path.read_bytes() == b"weights"
