@@ -27,12 +27,12 @@ checkpoint paid and no goal reached (for sparse: no goal reached).
 Observation: Dict(grid = uint8[W, W, 3] minigrid full-grid encoding, goal = float32[d] the next
 checkpoint's φ, zeros once none is left; with `task.observe_state` also state = float32[d], the
 agent's own φ(s); with `task.goal_frame` also goal_frame = uint8[W, W, 3], the next checkpoint's
-frame of the video, zeros once none is left); `sparse` has `grid` only. φ runs once per distinct state (`cache.py`), in few
-calls: the first time an agent enters a maze, every state of its start room is encoded at once
-(`sequence.start_room_states`, in batches of `TABLE_BATCH`); later a new state is encoded with its
-three turned twins. An encoder call has a fixed cost several times that of a frame, and a learning
-agent starts near random, visiting most of its start room in its first few hundred steps (README,
-Speed). The step itself is `rule.step`, one numba call.
+frame of the video, zeros once none is left); `sparse` has `grid` only. φ runs once per distinct
+state (`cache.py`), in few calls: the first time an agent enters a maze, every state of its start
+room is encoded at once (`sequence.start_room_states`, in batches of `TABLE_BATCH`); later a new
+state is encoded with its three turned twins. An encoder call has a fixed cost several times that
+of a frame, and a learning agent starts near random, visiting most of its start room in its first
+few hundred steps (README, Speed). The step itself is `rule.step`, one numba call.
 
 info (gymnasium vector style, a `_key` mask beside each key):
     every step   maze (index in the sequence), checkpoint (last checkpoint paid, −1 none),
