@@ -458,16 +458,20 @@ def unseen_mazes(root: Path, out: Path) -> str:
         parts.append(
             f"`{experiment.relative_to(root)}` (its README says how the runs were made):\n\n" + runs_table(path)
         )
-        panels = []
-        for label, column in (("most likely actions", "heldout_solved"), ("sampled actions", "heldout_solved_sampled")):
-            curves = curve_over_seeds(experiment, column)
+        panels, kinds = [], (("most likely", "heldout_solved"), ("sampled", "heldout_solved_sampled"))
+        curves = {label: curve_over_seeds(experiment, column) for label, column in kinds}
+        # One colour per run kind in both panels, named in the legend of the last panel it is drawn in.
+        keys = sorted({key for by_key in curves.values() for key in by_key})
+        last = {key: label for label, _ in kinds for key in curves[label]}
+        for label, _ in kinds:
             lines = [
-                Series([(t, m) for t, m, _, _ in points], PALETTE[i % len(PALETTE)],
-                       band=[(t, lo, hi) for t, _, lo, hi in points], label=f"{dataset} {variant}")
-                for i, ((dataset, _, variant), points) in enumerate(sorted(curves.items()))
+                Series([(t, m) for t, m, _, _ in curves[label][key]], PALETTE[keys.index(key) % len(PALETTE)],
+                       band=[(t, lo, hi) for t, _, lo, hi in curves[label][key]],
+                       label=f"{key[0]} {key[2]}" if last[key] == label else "")
+                for key in keys if key in curves[label]
             ]  # fmt: skip
             if lines:
-                panels.append((f"share of held-out mazes solved, {label}", lines))
+                panels.append((f"held-out solved\n({label} actions)", lines))
         if panels:
             line_panels(out / f"{name}_heldout.png", f"{name}: held-out mazes solved during training", panels,
                         "timesteps")  # fmt: skip
