@@ -1,0 +1,158 @@
+"""Where and why a trained agent stops on its training sequence: the evidence behind a plateau.
+
+The deterministic policy plays the evaluate stage's training sequence (`evaluate.train_mazes` mazes from
+maze 0) to the end of its episode. Its last stretch without progress (no checkpoint paid, no maze
+solved) starts at a state the agent reaches in every episode; there the tool reads out the policy's
+probability of each action, its entropy, the value V(s), and a one-step lookahead r + γ·V(s') per
+action. The expert's action from that state is the one the video takes next: a policy that gives it
+almost no probability while its own lookahead ranks it high has stopped exploring, not misjudged the
+state.
+
+    python -m stages.agent.stall maze16_10k tdc --model M --encoder E [--out stall.json]
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+
+from stages.agent.model_file import load_model
+from stages.agent.rollout import Condition, sequences_condition
+from stages.atomic import write_json
+from stages.errors import run_cli
+from stages.params import load_params
+from stages.paths import DatasetPaths
+from stages.records import read_frames, read_mazes
+from stages.task import MazeSequenceEnv
+from stages.task.rewards import reward_encoder, reward_parser
+from stages.world.maze import OBJ_AGENT
+
+ACTIONS = ("left", "right", "forward", "pickup", "drop", "toggle", "done")  # minigrid's, in order
+
+
+def policy_readout(model: PPO, obs: dict) -> tuple[np.ndarray, float]:
+    """The policy's action probabilities and V(s) at one observation (a batch of one)."""
+    with torch.no_grad():
+        obs_t, _ = model.policy.obs_to_tensor(obs)
+        probs = model.policy.get_distribution(obs_t).distribution.probs.float().cpu().numpy()[0]
+        value = float(model.policy.predict_values(obs_t).float()[0, 0])
+    return probs, value
+
+
+def lookahead(model: PPO, env: MazeSequenceEnv, gamma: float) -> np.ndarray:
+    """r + γ·V(s') of each action from the env's present state (0 after a termination); the state is kept."""
+    state, out = env.get_state(), np.zeros(len(ACTIONS))
+    for a in range(len(ACTIONS)):
+        env.set_state(state)
+        obs, reward, terminated, _, _ = env.step(np.array([a]))
+        out[a] = float(reward[0]) + (0.0 if terminated[0] else gamma * policy_readout(model, obs)[1])
+    env.set_state(state)
+    return out
+
+
+def pose(grid: np.ndarray) -> list[int]:
+    """The agent's x, y and direction in one frame."""
+    ((x, y),) = np.argwhere(grid[..., 0] == OBJ_AGENT)
+    return [int(x), int(y), int(grid[x, y, 2])]
+
+
+def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000) -> dict:
+    """Play the condition's first sequence deterministically to its episode's end (one sub-env); the last
+    stretch without progress and the policy's readout where it starts."""
+    env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
+    obs, _ = env.reset()
+    start_obs, start_state, start_step, start_frame = obs, env.get_state(), 0, 0
+    paid, solved, steps, visited = -1, 0, 0, {obs["grid"][0].tobytes()}
+    end = "step limit"
+    while steps < max_steps:
+        probs, _ = policy_readout(model, obs)
+        obs, _, terminated, truncated, _ = env.step(np.array([int(probs.argmax())]))
+        steps += 1
+        if terminated[0] or truncated[0]:
+            end = "terminated" if terminated[0] else "time limit"
+            break
+        if int(env.last_paid[0]) > paid or int(env.solved[0]) > solved:  # progress: the stall starts anew here
+            # the video frame the agent now stands on: the checkpoint just paid, else the new maze's start
+            start_frame = env.seq.checkpoint_frame[env.last_paid[0]] if env.last_paid[0] > paid else \
+                first_frame[env.maze[0]]  # fmt: skip
+            paid, solved = int(env.last_paid[0]), int(env.solved[0])
+            start_obs, start_state, start_step, visited = obs, env.get_state(), steps, set()
+        visited.add(obs["grid"][0].tobytes())
+    env.set_state(start_state)
+    probs, value = policy_readout(model, start_obs)
+    ahead = lookahead(model, env, gamma)
+    heading = int(env.pointer[0]) if env._embedding and env.pointer[0] < env.seq.num_checkpoints else None
+    expert = int(video.action[start_frame])  # −1 on a maze's goal frame: no action follows it
+    named = lambda v: {ACTIONS[a]: float(f"{v[a]:.3g}") for a in range(len(ACTIONS))}  # noqa: E731
+    out = {
+        "mazes_solved": solved, "last_checkpoint_paid": paid, "checkpoints": int(env.seq.num_checkpoints),
+        "episode_end": end, "episode_steps": steps,
+        "stall": {
+            "maze": int(env.maze[0]), "pose": pose(start_obs["grid"][0]), "from_step": start_step,
+            "steps": steps - start_step, "states_visited": len(visited),
+            "heading_to_checkpoint": heading,
+            "checkpoint_maze": int(env.seq.checkpoint_maze[heading]) if heading is not None else None,
+            "checkpoint_pose": pose(env.seq.checkpoint_obs[heading]) if heading is not None else None,
+            "video_frame": int(start_frame),
+            "expert_action": ACTIONS[expert] if expert >= 0 else None,
+            "policy": named(probs), "entropy": round(float(-(probs * np.log(np.maximum(probs, 1e-30))).sum()), 4),
+            "value": round(value, 6), "lookahead": named(ahead),
+        },
+    }  # fmt: skip
+    if expert >= 0:
+        out["stall"]["expert_action_rank"] = {
+            "policy": int((probs > probs[expert]).sum()) + 1,
+            "lookahead": int((ahead > ahead[expert]).sum()) + 1,
+        }
+    return out
+
+
+def summary(d: dict) -> str:
+    """One paragraph a reader can act on."""
+    s = d["stall"]
+    text = (f"solved {d['mazes_solved']} mazes, last checkpoint paid {d['last_checkpoint_paid']} of "
+            f"{d['checkpoints']}; then {s['steps']} steps ({d['episode_end']}) over {s['states_visited']} states "
+            f"from pose {s['pose']} in maze {s['maze']}")  # fmt: skip
+    if s["heading_to_checkpoint"] is not None:
+        text += (f", heading to checkpoint {s['heading_to_checkpoint']} (maze {s['checkpoint_maze']}, "
+                 f"pose {s['checkpoint_pose']})")  # fmt: skip
+    text += f".\npolicy  {s['policy']}  entropy {s['entropy']}, V {s['value']}\nr+γV'   {s['lookahead']}"
+    if "expert_action_rank" in s:
+        r = s["expert_action_rank"]
+        text += (f"\nthe expert's action {s['expert_action']!r}: rank {r['policy']} by the policy, "
+                 f"{r['lookahead']} by the lookahead")  # fmt: skip
+    return text
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = reward_parser(__doc__)
+    parser.add_argument("--model", type=Path, help="a model.zip (default: the agent stage's)")
+    parser.add_argument("--encoder", type=Path, help="the encoder it was trained with (default: the stage's)")
+    parser.add_argument("--out", type=Path, help="also write the readout here as JSON")
+    args = parser.parse_args(argv)
+    params = load_params(args.params)
+    paths = DatasetPaths(args.dataset)
+    dataset = params.dataset(args.dataset)
+    model_path = args.model or paths.agent_model(args.reward)
+    model = load_model(model_path, device="cpu", expect={"grid_size": dataset.grid_size, "reward": args.reward,
+                                                         "checkpoint_every": params.checkpoint_every})  # fmt: skip
+    task = params.task.model_copy(update={k: bool(model.maze_run.get(k)) for k in ("observe_state", "goal_frame")})
+    frames, mazes = read_frames(paths.demos / "frames.parquet"), read_mazes(paths.demos / "mazes.parquet")
+    encoder_path = args.encoder or (paths.encoder(args.reward) if args.reward != "sparse" else None)
+    cond = sequences_condition(
+        "train", frames, mazes, [np.arange(min(params.evaluate.train_mazes, len(mazes)))], dataset,
+        params.checkpoint_every, task, reward_encoder(dataset, args.reward, encoder_path), [-1], where=str(paths.demos),
+    )  # fmt: skip
+    torch.set_num_threads(1)
+    out = {"dataset": args.dataset, "reward": args.reward, "model": str(model_path),
+           **diagnose(model, cond, params.agent.gamma)}  # fmt: skip
+    print(summary(out))
+    if args.out:
+        write_json(args.out, out)
+
+
+if __name__ == "__main__":
+    run_cli(main)
