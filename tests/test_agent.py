@@ -54,6 +54,11 @@ def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
     lines = (out / "rep/curves.tsv").read_text().splitlines()
     assert lines[0].split("\t")[0] == "timesteps" and len(lines) == 1 + 256 // 64
     assert [int(x.split("\t")[0]) for x in lines[1:]] == [64, 128, 192, 256]
+    header = lines[0].split("\t")
+    for line in lines[1:]:  # every rollout's update, the last one's too
+        row = dict(zip(header, line.split("\t")))
+        assert 0 < float(row["entropy"]) <= np.log(7) + 1e-3 and float(row["value_loss"]) >= 0
+        assert 0 <= float(row["clip_fraction"]) <= 1 and row["approx_kl"] != "" and row["explained_variance"] != ""
     assert m["timesteps"] == 256 and m["reward"] == reward and m["episodes"] > 0
     assert set(m["final"]) == {"mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return"}
     assert m["timing"]["rollout_seconds"] > 0 and m["timing"]["update_seconds"] > 0

@@ -53,10 +53,18 @@ from stages.task.rewards import reward_encoder, reward_parser, task_env
 #: maze 0, so empty under random starts), the checkpoints an episode was paid on average;
 #: heldout_solved and heldout_solved_sampled, every `agent.heldout_every` rollouts and at the last, the
 #: share of held-out mazes the policy solves with its most likely and with sampled actions (`HeldoutCheck`).
+#: The update columns are the figures of the PPO update after the rollout (`UPDATE_FIGURES`).
 CURVE_COLUMNS = (
     "timesteps", "episodes", "mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return",
-    "checkpoints_paid", "heldout_solved", "heldout_solved_sampled", "steps_per_second",
+    "checkpoints_paid", "heldout_solved", "heldout_solved_sampled",
+    "entropy", "value_loss", "approx_kl", "clip_fraction", "explained_variance", "steps_per_second",
 )  # fmt: skip
+#: Curve column → SB3's logger key (its means over the update's minibatches); entropy is the policy's
+#: mean entropy in nats, which SB3 logs negated as the entropy bonus's loss.
+UPDATE_FIGURES = {
+    "entropy": "train/entropy_loss", "value_loss": "train/value_loss", "approx_kl": "train/approx_kl",
+    "clip_fraction": "train/clip_fraction", "explained_variance": "train/explained_variance",
+}  # fmt: skip
 WINDOW = 16
 
 
@@ -213,8 +221,17 @@ class TrainingLog(PhaseTimer):
             self._bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True, smoothing=0.1)
 
     def _after_update(self) -> None:
+        self._record_update()
         if len(self.rows) % self.save_every == 0:  # after the update: a resumed run repeats no rollout
             self.save()
+
+    def _record_update(self) -> None:
+        """The update's figures onto the row of the rollout it learned from."""
+        logged = self.model.logger.name_to_value
+        for column, key in UPDATE_FIGURES.items():
+            if key in logged:
+                value = -logged[key] if column == "entropy" else logged[key]
+                self.rows[-1][column] = float(f"{value:.4g}")
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals["rewards"], self.locals["dones"]
@@ -254,6 +271,8 @@ class TrainingLog(PhaseTimer):
 
     def _on_training_end(self) -> None:
         super()._on_training_end()
+        if self.rows and self._update_start:  # the last rollout's update ran before training ended
+            self._record_update()
         if self._bar is not None:
             self._bar.close()
 
