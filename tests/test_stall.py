@@ -38,20 +38,23 @@ def test_the_readout_agrees_with_the_episode_and_the_video(tiny):
     model, make = tiny
     cond = make()
     d = diagnose(model, cond, gamma=0.99)
-    s = d["stall"]
+    s, v = d["stall"], d["divergence"]
     assert d["episode_end"] in ("terminated", "time limit")
     assert s["from_step"] + s["steps"] == d["episode_steps"] and s["states_visited"] >= 1
     if d["episode_end"] == "time limit":  # the stall is what the time limit cut off
         assert s["steps"] == TASK.time_limit
-    assert set(s["policy"]) == set(s["lookahead"]) == set(ACTIONS)
-    assert abs(sum(s["policy"].values()) - 1) < 1e-2 and 0 <= s["entropy"] <= np.log(len(ACTIONS)) + 1e-6
-    action = int(cond.videos[0].action[s["video_frame"]])
-    assert s["expert_action"] == (ACTIONS[action] if action >= 0 else None)
-    if d["last_checkpoint_paid"] >= 0 and s["steps"] and s["video_frame"] in cond.envs[0].seq.checkpoint_frame:
-        # the agent stands where the video's frame shows it: a paid checkpoint is its state exactly
-        x, y, direction = s["pose"]
-        grid = cond.videos[0].obs[s["video_frame"]]
-        assert grid[x, y, 0] == OBJ_AGENT and grid[x, y, 2] == direction
+    assert s["from_step"] <= v["step"] <= d["episode_steps"] and v["steps_on_path"] == v["step"] - s["from_step"]
+    assert set(v["policy"]) == set(v["lookahead"]) == set(ACTIONS)
+    assert abs(sum(v["policy"].values()) - 1) < 1e-2 and 0 <= v["entropy"] <= np.log(len(ACTIONS)) + 1e-6
+    # The divergence is on the video: the agent stands where its frame shows it, and takes another action.
+    video = cond.videos[0]
+    x, y, direction = v["pose"]
+    grid = video.obs[v["video_frame"]]
+    assert grid[x, y, 0] == OBJ_AGENT and grid[x, y, 2] == direction
+    action = int(video.action[v["video_frame"]])
+    assert v["expert_action"] == (ACTIONS[action] if action >= 0 else None)
+    if action >= 0 and v["step"] < d["episode_steps"]:
+        assert max(v["policy"], key=v["policy"].get) != v["expert_action"]
     assert summary(d).startswith(f"solved {d['mazes_solved']} mazes")
 
 

@@ -1,12 +1,12 @@
 """Where and why a trained agent stops on its training sequence: the evidence behind a plateau.
 
 The deterministic policy plays the evaluate stage's training sequence (`evaluate.train_mazes` mazes from
-maze 0) to the end of its episode. Its last stretch without progress (no checkpoint paid, no maze
-solved) starts at a state the agent reaches in every episode; there the tool reads out the policy's
-probability of each action, its entropy, the value V(s), and a one-step lookahead r + γ·V(s') per
-action. The expert's action from that state is the one the video takes next: a policy that gives it
-almost no probability while its own lookahead ranks it high has stopped exploring, not misjudged the
-state.
+maze 0) to the end of its episode. Its last stretch without progress (no checkpoint paid, no maze solved)
+starts on a frame of the expert's video; the agent follows the video from there until its first action
+that is not the expert's. At that state, the divergence, the tool reads out the policy's probability of
+each action, its entropy, the value V(s), and a one-step lookahead r + γ·V(s') per action. A policy that
+gives the expert's action almost no probability while its own lookahead ranks it first has stopped
+exploring; one whose lookahead ranks it low has not learned where it leads.
 
     python -m stages.agent.stall maze16_10k tdc --model M --encoder E [--out stall.json]
 """
@@ -60,50 +60,59 @@ def pose(grid: np.ndarray) -> list[int]:
 
 
 def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000) -> dict:
-    """Play the condition's first sequence deterministically to its episode's end (one sub-env); the last
-    stretch without progress and the policy's readout where it starts."""
+    """Play the condition's first sequence deterministically to its episode's end (one sub-env); its last
+    stretch without progress, and the policy's readout where that stretch leaves the expert's path."""
     env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
     obs, _ = env.reset()
-    start_obs, start_state, start_step, start_frame = obs, env.get_state(), 0, 0
-    paid, solved, steps, visited = -1, 0, 0, {obs["grid"][0].tobytes()}
-    end = "step limit"
+    paid, solved, steps, end = -1, 0, 0, "step limit"
+    stretch_start, frame, visited, divergence = 0, 0, {obs["grid"][0].tobytes()}, None
     while steps < max_steps:
         probs, _ = policy_readout(model, obs)
-        obs, _, terminated, truncated, _ = env.step(np.array([int(probs.argmax())]))
+        action = int(probs.argmax())
+        if divergence is None:  # still on the video's path: frame `frame` is the agent's state
+            if action == video.action[frame]:
+                frame += 1
+            else:
+                divergence = (obs, env.get_state(), steps, frame)
+        obs, _, terminated, truncated, _ = env.step(np.array([action]))
         steps += 1
         if terminated[0] or truncated[0]:
             end = "terminated" if terminated[0] else "time limit"
             break
-        if int(env.last_paid[0]) > paid or int(env.solved[0]) > solved:  # progress: the stall starts anew here
-            # the video frame the agent now stands on: the checkpoint just paid, else the new maze's start
-            start_frame = env.seq.checkpoint_frame[env.last_paid[0]] if env.last_paid[0] > paid else \
-                first_frame[env.maze[0]]  # fmt: skip
+        if int(env.solved[0]) > solved or int(env.last_paid[0]) > paid:  # progress: a new stretch
+            # the frame the agent now stands on: the new maze's start, else the checkpoint just paid
+            frame = first_frame[env.maze[0]] if env.solved[0] > solved else env.seq.checkpoint_frame[env.last_paid[0]]
             paid, solved = int(env.last_paid[0]), int(env.solved[0])
-            start_obs, start_state, start_step, visited = obs, env.get_state(), steps, set()
+            stretch_start, visited, divergence = steps, set(), None
         visited.add(obs["grid"][0].tobytes())
-    env.set_state(start_state)
-    probs, value = policy_readout(model, start_obs)
+    if divergence is None:  # it never left the path (the episode ended on it)
+        divergence = (obs, env.get_state(), steps, frame)
+    at_obs, at_state, at_step, at_frame = divergence
+    env.set_state(at_state)
+    probs, value = policy_readout(model, at_obs)
     ahead = lookahead(model, env, gamma)
     heading = int(env.pointer[0]) if env._embedding and env.pointer[0] < env.seq.num_checkpoints else None
-    expert = int(video.action[start_frame])  # −1 on a maze's goal frame: no action follows it
+    expert = int(video.action[at_frame])  # −1 on the video's last frame
     named = lambda v: {ACTIONS[a]: float(f"{v[a]:.3g}") for a in range(len(ACTIONS))}  # noqa: E731
     out = {
         "mazes_solved": solved, "last_checkpoint_paid": paid, "checkpoints": int(env.seq.num_checkpoints),
         "episode_end": end, "episode_steps": steps,
         "stall": {
-            "maze": int(env.maze[0]), "pose": pose(start_obs["grid"][0]), "from_step": start_step,
-            "steps": steps - start_step, "states_visited": len(visited),
+            "maze": int(env.maze[0]), "from_step": stretch_start, "steps": steps - stretch_start,
+            "states_visited": len(visited),
             "heading_to_checkpoint": heading,
             "checkpoint_maze": int(env.seq.checkpoint_maze[heading]) if heading is not None else None,
             "checkpoint_pose": pose(env.seq.checkpoint_obs[heading]) if heading is not None else None,
-            "video_frame": int(start_frame),
-            "expert_action": ACTIONS[expert] if expert >= 0 else None,
+        },
+        "divergence": {
+            "step": at_step, "steps_on_path": at_step - stretch_start, "video_frame": int(at_frame),
+            "pose": pose(at_obs["grid"][0]), "expert_action": ACTIONS[expert] if expert >= 0 else None,
             "policy": named(probs), "entropy": round(float(-(probs * np.log(np.maximum(probs, 1e-30))).sum()), 4),
             "value": round(value, 6), "lookahead": named(ahead),
         },
     }  # fmt: skip
     if expert >= 0:
-        out["stall"]["expert_action_rank"] = {
+        out["divergence"]["expert_action_rank"] = {
             "policy": int((probs > probs[expert]).sum()) + 1,
             "lookahead": int((ahead > ahead[expert]).sum()) + 1,
         }
@@ -112,17 +121,19 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
 
 def summary(d: dict) -> str:
     """One paragraph a reader can act on."""
-    s = d["stall"]
+    s, v = d["stall"], d["divergence"]
     text = (f"solved {d['mazes_solved']} mazes, last checkpoint paid {d['last_checkpoint_paid']} of "
-            f"{d['checkpoints']}; then {s['steps']} steps ({d['episode_end']}) over {s['states_visited']} states "
-            f"from pose {s['pose']} in maze {s['maze']}")  # fmt: skip
+            f"{d['checkpoints']}; then {s['steps']} steps in maze {s['maze']} ({d['episode_end']}) over "
+            f"{s['states_visited']} states")  # fmt: skip
     if s["heading_to_checkpoint"] is not None:
         text += (f", heading to checkpoint {s['heading_to_checkpoint']} (maze {s['checkpoint_maze']}, "
                  f"pose {s['checkpoint_pose']})")  # fmt: skip
-    text += f".\npolicy  {s['policy']}  entropy {s['entropy']}, V {s['value']}\nr+γV'   {s['lookahead']}"
-    if "expert_action_rank" in s:
-        r = s["expert_action_rank"]
-        text += (f"\nthe expert's action {s['expert_action']!r}: rank {r['policy']} by the policy, "
+    text += (f".\nleaves the expert's path after {v['steps_on_path']} of those steps, at pose {v['pose']} "
+             f"(video frame {v['video_frame']}):\npolicy  {v['policy']}  entropy {v['entropy']}, V {v['value']}"
+             f"\nr+γV'   {v['lookahead']}")  # fmt: skip
+    if "expert_action_rank" in v:
+        r = v["expert_action_rank"]
+        text += (f"\nthe expert's action {v['expert_action']!r}: rank {r['policy']} by the policy, "
                  f"{r['lookahead']} by the lookahead")  # fmt: skip
     return text
 
