@@ -39,6 +39,7 @@ task:
   observe_state: false # the policy also sees phi(s), its own state's embedding
   goal_checkpoints: false # each maze's last frame (the agent on its goal) is a checkpoint too (the paper: no)
   goal_frame: false   # the policy also sees the next checkpoint's frame of the video (grid codes beside its own)
+  actions: all        # the policy's actions: all (minigrid's 7); maze: left, right, forward, toggle (the paper's)
   time_limit: 100     # steps allowed from one checkpoint (sparse: goal) to the next
   goal_reward: 0.0    # embedding reward: extra reward per maze goal (the paper: none)
   embed_batch: 4096   # frames per encoder call

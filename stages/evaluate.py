@@ -34,7 +34,7 @@ from stable_baselines3 import PPO
 from tqdm import tqdm
 
 from stages import paper
-from stages.agent.model_file import AgentModelError, load_model  # noqa: F401  (re-exported)
+from stages.agent.model_file import AgentModelError, load_model, trained_task  # noqa: F401  (re-exported)
 from stages.agent.rollout import (
     CONDITIONS,
     Condition,
@@ -220,8 +220,7 @@ def run_evaluate(
     t0 = time.perf_counter()
     torch.set_num_threads(1)  # batches of a few hundred observations: one thread is as fast
     model = load_agent(model_path, dataset, reward, checkpoint_every)
-    observed = {key: bool(model.maze_run.get(key)) for key in ("observe_state", "goal_frame")}
-    task = task.model_copy(update=observed)  # what the policy sees, as it was trained
+    task = trained_task(task, model.maze_run)  # what the policy sees and does, as it was trained
     conditions, seen = build_conditions(dataset, reward, checkpoint_every, task, pairs, params, demos_dir, encoder_path)
     episodes = evaluate_agent(conditions, lambda c: ppo_policy(model, c), progress)
     play_seconds = time.perf_counter() - t0

@@ -143,6 +143,11 @@ class TaskParams(Section):
     goal_frame: bool = Field(
         False, description="the policy also sees the next checkpoint's frame of the expert video, not only its φ"
     )
+    actions: Literal["all", "maze"] = Field(
+        "all",
+        description="the policy's actions: all, minigrid's seven; maze, left, right, forward and toggle "
+        "(the paper's moves and door actions: pickup, drop and done do nothing in these mazes)",
+    )
     time_limit: int = Field(100, ge=1, le=100_000, description="steps allowed to the next checkpoint (sparse: goal)")
     goal_reward: float = Field(0.0, ge=0.0, description="embedding reward: extra pay per maze goal (the paper: none)")
     embed_batch: int = Field(4096, ge=1, le=1_000_000, description="frames per encoder call (memory, not results)")

@@ -1,9 +1,11 @@
 """The task's options beyond the paper's rule (issue 23): random starts within the train split, the
 soft-order window, τ from the embedding's step scale, unit embeddings, potential-based shaping, the
-agent's own φ(s) in the observation, and the held-out curve the agent stage logs."""
+agent's own φ(s) in the observation, the held-out curve the agent stage logs; and the maze action set."""
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from tiny import write_encoder
 
 from stages.agent.train import HeldoutCheck, make_env, run_agent, training_mazes
@@ -11,6 +13,7 @@ from stages.params import AgentParams, PairsParams, ParamsError, PolicyParams, T
 from stages.records import read_mazes, split_ranges
 from stages.task import MazeSequence, MazeSequenceEnv
 from stages.task.rule import matched, start_maze
+from stages.world.batched import ACTION_SETS, TOGGLE
 
 #: A split of the tiny 8×8 demos' 6 mazes that leaves test mazes: 3 train, 1 val, 2 test.
 PAIRS = PairsParams(fractions={"train": 0.5, "val": 0.2, "test": 0.3})
@@ -171,3 +174,55 @@ def test_the_agent_logs_its_held_out_share(tiny8, tmp_path):
     for column in ("heldout_solved", "heldout_solved_sampled"):
         shares = [float(r[rows[0].index(column)]) for r in rows[1:]]
         assert len(shares) == 2 and all(s in (0.0, 0.5, 1.0) for s in shares)  # every rollout (heldout_every 1)
+
+
+@given(st.lists(st.integers(0, 3), min_size=1, max_size=60))
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_the_maze_action_set_is_the_worlds_four_maze_actions(tiny8, policy_actions):
+    ds, demos, encoder = tiny8
+    full = make_env(ds, "tdc", 4, TaskParams(time_limit=10), 1, demos, encoder).env
+    four = make_env(ds, "tdc", 4, TaskParams(time_limit=10, actions="maze"), 1, demos, encoder).env
+    assert four.single_action_space.n == 4 and full.single_action_space.n == 7
+    a, b = full.reset(seed=0)[0], four.reset(seed=0)[0]
+    for p in policy_actions:  # the same steps as the world's left, right, forward, toggle
+        a, ra, ta, ua, _ = full.step(np.array([ACTION_SETS["maze"][p]]))
+        b, rb, tb, ub, _ = four.step(np.array([p]))
+        assert all(np.array_equal(a[k], b[k]) for k in a) and (ra, ta, ua) == (rb, tb, ub)
+    with pytest.raises(ValueError, match="task.actions 'maze' has actions 0..3"):
+        four.step(np.array([4]))
+
+
+def test_the_experts_actions_through_the_maze_action_set_open_its_doors_and_solve_its_mazes(tiny8):
+    ds, demos, encoder = tiny8
+    four = make_env(ds, "tdc", 4, TaskParams(time_limit=10, actions="maze"), 1, demos, encoder).env
+    expert = four.seq.expert_actions
+    assert (expert == TOGGLE).any()  # the demos open doors
+    policy = {w: p for p, w in enumerate(ACTION_SETS["maze"])}
+    four.reset(seed=0)
+    for w in expert:
+        four.step(np.array([policy[int(w)]]))
+    assert four.last_paid[0] == four.seq.num_checkpoints - 1  # every checkpoint, in order: each door opened
+
+
+def test_an_agent_of_the_maze_action_set_trains_saves_and_plays_world_actions(tiny8, tmp_path):
+    from stages.agent.model_file import load_model, read_run_record, trained_task
+    from stages.agent.rollout import play, ppo_policy, sequences_condition
+    from stages.records import read_frames
+    from stages.task.rewards import reward_encoder
+
+    ds, demos, encoder = tiny8
+    task = TaskParams(actions="maze", time_limit=10)
+    run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep",
+              pairs=PAIRS)  # fmt: skip
+    assert read_run_record(tmp_path / "model.zip")["actions"] == "maze"
+    model = load_model(tmp_path / "model.zip")
+    assert model.action_space.n == 4
+    played = trained_task(TaskParams(time_limit=10), model.maze_run)  # the evaluate stage's params: all seven
+    assert played.actions == "maze"
+    frames, mazes = read_frames(demos / "frames.parquet"), read_mazes(demos / "mazes.parquet")
+    cond = sequences_condition("train", frames, mazes, [np.arange(3)], ds, 4, played,
+                               reward_encoder(ds, "tdc", encoder), [-1, 0])  # fmt: skip
+    (deterministic, sampled) = play(cond, ppo_policy(model, cond))
+    for episode in (deterministic, sampled):  # the rollouts record the world's actions
+        taken = episode.frames["action"][episode.frames["action"] >= 0]
+        assert set(taken.tolist()) <= set(ACTION_SETS["maze"])

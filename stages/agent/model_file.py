@@ -27,8 +27,8 @@ from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 from stages.agent.policy import GridGoalExtractor
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, InputError, MissingFileError
-from stages.params import AgentParams, PolicyParams
-from stages.world.batched import NUM_ACTIONS
+from stages.params import AgentParams, PolicyParams, TaskParams
+from stages.world.batched import ACTION_SETS
 
 #: The pickled entries of an SB3 PPO save: left out of our files, rebuilt by `rebuilt_objects` on load.
 PICKLED = frozenset({
@@ -73,18 +73,30 @@ RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf1
 
 def run_record(
     dataset: str, grid_size: int, reward: str, every: int, params: AgentParams, bf16: bool, goal_dim,
-    observe_state: bool = False, goal_frame: bool = False,
+    observe_state: bool = False, goal_frame: bool = False, actions: str = "all",
 ):  # fmt: skip
     """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file
-    (`observe_state`, `goal_frame`: the policy also sees φ(s), the checkpoint's frame; files from before
-    them lack the keys, meaning no, and `goal_frame` is written only when set, so that a model of the
-    paper's task has the same bytes as before the option)."""
+    (`observe_state`, `goal_frame`: the policy also sees φ(s), the checkpoint's frame; `actions`: the
+    policy's action set, `task.actions`; files from before them lack the keys, meaning no and all, and
+    `goal_frame` and `actions` are written only when not so, so that a model of the paper's task has the
+    same bytes as before the options)."""
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
         "policy": params.policy.model_dump(), "bf16": bf16, "goal_dim": goal_dim,
         "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": observe_state,
-        **({"goal_frame": True} if goal_frame else {}),
+        **({"goal_frame": True} if goal_frame else {}), **({"actions": actions} if actions != "all" else {}),
     }  # fmt: skip
+
+
+def trained_task(task: TaskParams, run: dict) -> TaskParams:
+    """`task` with what the model's policy sees and does as it was trained (its run record's options)."""
+    return task.model_copy(
+        update={
+            "observe_state": bool(run.get("observe_state")),
+            "goal_frame": bool(run.get("goal_frame")),
+            "actions": run.get("actions", "all"),
+        }
+    )
 
 
 def rebuilt_objects(run: dict) -> dict:
@@ -103,7 +115,7 @@ def rebuilt_objects(run: dict) -> dict:
         "policy_kwargs": policy_kwargs(PolicyParams(**run["policy"]), run["bf16"]),
         **schedules(agent),
         "observation_space": spaces.Dict(obs),
-        "action_space": spaces.Discrete(NUM_ACTIONS),
+        "action_space": spaces.Discrete(len(ACTION_SETS[run.get("actions", "all")])),
         "rollout_buffer_class": DictRolloutBuffer,
         "_last_obs": None,  # the env is reset before training goes on
         "_last_episode_starts": None,

@@ -117,8 +117,8 @@ def play(cond: Condition, policy: Policy) -> list[Episode]:
                 continue
             maze, solved, toward = env.maze.copy(), env.solved.copy(), heading(env)
             new_obs, reward, terminated, truncated, info = env.step(actions[e])
-            log[e].append({"obs": obs[e]["grid"], "maze": maze, "t": t[e], "action": actions[e], "reward": reward,
-                           "checkpoint": toward})  # fmt: skip
+            log[e].append({"obs": obs[e]["grid"], "maze": maze, "t": t[e], "action": env.world_actions(actions[e]),
+                           "reward": reward, "checkpoint": toward})  # fmt: skip
             for i in np.flatnonzero(active[e] & (env.solved > solved)):
                 steps[e][i].append(int(t[e][i]) + 1)
                 goals[e][i][len(log[e]) - 1] = goal_frame(obs[e]["grid"][i], env.seq.start_obs[maze[i]])

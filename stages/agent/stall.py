@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 
-from stages.agent.model_file import load_model
+from stages.agent.model_file import load_model, trained_task
 from stages.agent.rollout import Condition, sequences_condition
 from stages.atomic import write_json
 from stages.errors import run_cli
@@ -30,7 +30,7 @@ from stages.task import MazeSequenceEnv
 from stages.task.rewards import reward_encoder, reward_parser
 from stages.world.maze import OBJ_AGENT
 
-ACTIONS = ("left", "right", "forward", "pickup", "drop", "toggle", "done")  # minigrid's, in order
+ACTIONS = ("left", "right", "forward", "pickup", "drop", "toggle", "done")  # minigrid's, in its numbers' order
 
 
 def policy_readout(model: PPO, obs: dict) -> tuple[np.ndarray, float]:
@@ -42,10 +42,16 @@ def policy_readout(model: PPO, obs: dict) -> tuple[np.ndarray, float]:
     return probs, value
 
 
+def policy_actions(env: MazeSequenceEnv) -> np.ndarray:
+    """The world's action of each of the policy's (`task.actions`)."""
+    return np.arange(len(ACTIONS)) if env.action_set is None else env.action_set
+
+
 def lookahead(model: PPO, env: MazeSequenceEnv, gamma: float) -> np.ndarray:
-    """r + γ·V(s') of each action from the env's present state (0 after a termination); the state is kept."""
-    state, out = env.get_state(), np.zeros(len(ACTIONS))
-    for a in range(len(ACTIONS)):
+    """r + γ·V(s') of each of the policy's actions from the env's present state (0 after a termination);
+    the state is kept."""
+    state, out = env.get_state(), np.zeros(env.single_action_space.n)
+    for a in range(len(out)):
         env.set_state(state)
         obs, reward, terminated, _, _ = env.step(np.array([a]))
         out[a] = float(reward[0]) + (0.0 if terminated[0] else gamma * policy_readout(model, obs)[1])
@@ -63,6 +69,7 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
     """Play the condition's first sequence deterministically to its episode's end (one sub-env); its last
     stretch without progress, and the policy's readout where that stretch leaves the expert's path."""
     env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
+    world = policy_actions(env)
     obs, _ = env.reset()
     paid, solved, steps, end = -1, 0, 0, "step limit"
     stretch_start, frame, visited, divergence = 0, 0, {obs["grid"][0].tobytes()}, None
@@ -70,7 +77,7 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
         probs, _ = policy_readout(model, obs)
         action = int(probs.argmax())
         if divergence is None:  # still on the video's path: frame `frame` is the agent's state
-            if action == video.action[frame]:
+            if world[action] == video.action[frame]:
                 frame += 1
             else:
                 divergence = (obs, env.get_state(), steps, frame)
@@ -92,8 +99,9 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
     probs, value = policy_readout(model, at_obs)
     ahead = lookahead(model, env, gamma)
     heading = int(env.pointer[0]) if env._embedding and env.pointer[0] < env.seq.num_checkpoints else None
-    expert = int(video.action[at_frame])  # −1 on the video's last frame
-    named = lambda v: {ACTIONS[a]: float(f"{v[a]:.3g}") for a in range(len(ACTIONS))}  # noqa: E731
+    expert = np.flatnonzero(world == video.action[at_frame])  # the policy's number of it; none on the last frame
+    expert = int(expert[0]) if len(expert) else -1
+    named = lambda v: {ACTIONS[w]: float(f"{v[a]:.3g}") for a, w in enumerate(world)}  # noqa: E731
     out = {
         "mazes_solved": solved, "last_checkpoint_paid": paid, "checkpoints": int(env.seq.num_checkpoints),
         "episode_end": end, "episode_steps": steps,
@@ -106,7 +114,7 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
         },
         "divergence": {
             "step": at_step, "steps_on_path": at_step - stretch_start, "video_frame": int(at_frame),
-            "pose": pose(at_obs["grid"][0]), "expert_action": ACTIONS[expert] if expert >= 0 else None,
+            "pose": pose(at_obs["grid"][0]), "expert_action": ACTIONS[world[expert]] if expert >= 0 else None,
             "policy": named(probs), "entropy": round(float(-(probs * np.log(np.maximum(probs, 1e-30))).sum()), 4),
             "value": round(value, 6), "lookahead": named(ahead),
         },
@@ -150,7 +158,7 @@ def main(argv: list[str] | None = None) -> None:
     model_path = args.model or paths.agent_model(args.reward)
     model = load_model(model_path, device="cpu", expect={"grid_size": dataset.grid_size, "reward": args.reward,
                                                          "checkpoint_every": params.checkpoint_every})  # fmt: skip
-    task = params.task.model_copy(update={k: bool(model.maze_run.get(k)) for k in ("observe_state", "goal_frame")})
+    task = trained_task(params.task, model.maze_run)
     frames, mazes = read_frames(paths.demos / "frames.parquet"), read_mazes(paths.demos / "mazes.parquet")
     encoder_path = args.encoder or (paths.encoder(args.reward) if args.reward != "sparse" else None)
     cond = sequences_condition(

@@ -374,6 +374,7 @@ def run_agent(
             goal and goal.shape[0],
             task.observe_state,
             task.goal_frame,
+            task.actions,
         )
         setup_seconds = time.perf_counter() - t0
 

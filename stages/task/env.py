@@ -78,6 +78,7 @@ from stages.task.rule import (
 )  # fmt: skip
 from stages.task.sequence import MazeSequence, start_room_states
 from stages.world.batched import (
+    ACTION_SETS,
     AGENT_DIR,
     AGENT_X,
     AGENT_Y,
@@ -175,7 +176,9 @@ class MazeSequenceEnv(VectorEnv):
             # The kernels take arrays of the right types either way.
             self.checkpoint_emb = np.zeros((1, 1), np.float32)
             self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
-        self.single_action_space = spaces.Discrete(NUM_ACTIONS)
+        #: the world's action of each of the policy's (`task.actions`); None: the identity, all seven
+        self.action_set = None if task.actions == "all" else np.array(ACTION_SETS[task.actions], np.int64)
+        self.single_action_space = spaces.Discrete(NUM_ACTIONS if self.action_set is None else len(self.action_set))
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
 
@@ -348,8 +351,18 @@ class MazeSequenceEnv(VectorEnv):
                     obs["state"] = phi
         return obs, self._infos()
 
+    def world_actions(self, actions: np.ndarray) -> np.ndarray:
+        """The world's actions (minigrid's numbers) of the policy's; ValueError on one outside its set."""
+        if self.action_set is None:
+            return actions
+        bad = np.flatnonzero((actions < 0) | (actions >= len(self.action_set)))
+        if len(bad):
+            raise ValueError(f"Unknown action: {actions[bad[0]]} (task.actions {self.task.actions!r} has "
+                             f"actions 0..{len(self.action_set) - 1})")  # fmt: skip
+        return self.action_set[actions]
+
     def step(self, actions):
-        actions = as_actions(actions, self.num_envs)
+        actions = self.world_actions(as_actions(actions, self.num_envs))
         n, c, embedding = self.num_envs, self.cache, self._embedding
         restarted = self._autoreset.copy() if self._shaping else None
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.

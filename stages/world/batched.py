@@ -71,6 +71,9 @@ from stages.world.maze import (
 
 NUM_ACTIONS = 7  # minigrid's Actions: left, right, forward, pickup, drop, toggle, done
 LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
+#: `task.actions` → the world's actions a policy chooses from, in the policy's order: all seven, or the
+#: four that change a maze (the paper's moves and door actions; pickup, drop and done do nothing here).
+ACTION_SETS = {"all": tuple(range(NUM_ACTIONS)), "maze": (LEFT, RIGHT, FORWARD, TOGGLE)}
 
 
 # ---------------------------------------------------------------- numba core
