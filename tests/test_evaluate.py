@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from tiny import write_demos, write_encoder
+from tiny import AGENT, DATASET, TASK, write_demos, write_encoder
 
 from stages.agent.train import run_agent
 from stages.evaluate import (
@@ -18,15 +18,10 @@ from stages.evaluate import (
     evaluate_agent,
     run_evaluate,
 )
-from stages.params import AgentParams, DatasetParams, EvaluateParams, PairsParams, PolicyParams, TaskParams
+from stages.params import EvaluateParams, PairsParams
 from stages.records import ROLLOUT, iter_mcap_images, read_mcap_frames
 
-DATASET = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=7)
-AGENT = AgentParams(
-    total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1,
-    policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
-)  # fmt: skip
-TASK, PAIRS = TaskParams(time_limit=20), PairsParams()
+PAIRS = PairsParams()
 EVAL = EvaluateParams(seeds=2, train_mazes=6, heldout_mazes=3, gif_mazes=2, image_tile_px=4)
 
 

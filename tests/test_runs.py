@@ -4,12 +4,12 @@ import json
 import shutil
 
 import pytest
-from tiny import write_demos, write_encoder
+from tiny import AGENT, DATASET, TASK, write_demos, write_encoder
 
 from stages.agent.train import run_agent
 from stages.errors import BadFileError, MissingFileError
 from stages.evaluate import run_evaluate
-from stages.params import AgentParams, DatasetParams, EvaluateParams, PairsParams, PolicyParams, TaskParams
+from stages.params import EvaluateParams, PairsParams
 from stages.report import unseen_mazes
 from stages.runs import (
     COLUMNS,
@@ -22,13 +22,6 @@ from stages.runs import (
     wall_seconds,
     write_runs,
 )
-
-DATASET = DatasetParams(grid_size=8, mazes=30, min_rooms=1, max_rooms=2, seed=7)
-AGENT = AgentParams(
-    total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1,
-    policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
-)  # fmt: skip
-TASK = TaskParams(time_limit=20)
 
 
 @pytest.fixture(scope="module")

@@ -3,23 +3,15 @@ the video it follows and the env it plays, which the lookahead leaves as it foun
 
 import numpy as np
 import pytest
-from tiny import write_demos, write_encoder
+from tiny import AGENT, DATASET, TASK, write_demos, write_encoder
 
 from stages.agent.model_file import load_model
 from stages.agent.rollout import sequences_condition
 from stages.agent.stall import ACTIONS, diagnose, lookahead, policy_readout, summary
 from stages.agent.train import run_agent
-from stages.params import AgentParams, DatasetParams, PolicyParams, TaskParams
 from stages.records import read_frames, read_mazes
 from stages.task.rewards import reward_encoder
 from stages.world.maze import OBJ_AGENT
-
-DATASET = DatasetParams(grid_size=8, mazes=12, min_rooms=1, max_rooms=2, seed=7)
-AGENT = AgentParams(
-    total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1,
-    policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
-)  # fmt: skip
-TASK = TaskParams(time_limit=20)
 
 
 @pytest.fixture(scope="module")
