@@ -1,8 +1,9 @@
 """An experiment's table: one row per agent run, `reports/experiments/<name>/runs.tsv`, read by the report.
 
 A run folder is any folder under the experiment holding `run.json` ({dataset, reward, variant, seed}),
-the agent stage's `agent/metrics.json` and, once evaluated, the evaluate stage's `eval/metrics.json`;
-`model.zip` beside them is hashed into the row.
+the agent stage's `agent/metrics.json` (in the older experiments' flat layout, `metrics.json` beside
+run.json) and, once evaluated, the evaluate stage's `eval/metrics.json`; `model.zip` beside them is
+hashed into the row.
 
     python -m stages.runs reports/experiments/agent_probes     # (re)writes its runs.tsv and comparison PNGs
     python -m stages.runs reports/experiments/seeds --curves   # and each run's curves.png from its curves.tsv
@@ -75,9 +76,12 @@ def run_row(folder: Path) -> dict:
     missing = [k for k in KEYS if k not in run]
     if missing:
         raise BadFileError(f"{folder / 'run.json'}: lacks {missing}")
-    if not (folder / "agent/metrics.json").exists():
+    agent_metrics = folder / "agent/metrics.json"
+    if not agent_metrics.exists() and (folder / "metrics.json").exists():
+        agent_metrics = folder / "metrics.json"  # the flat layout of the experiments before run folders
+    if not agent_metrics.exists():
         raise MissingFileError(f"{folder / 'agent/metrics.json'}: no agent metrics in this run folder")
-    agent = _read(folder / "agent/metrics.json")
+    agent = _read(agent_metrics)
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}

@@ -13,6 +13,7 @@ from stages.params import EvaluateParams, PairsParams
 from stages.report import unseen_mazes
 from stages.runs import (
     COLUMNS,
+    collect,
     comparison_png,
     curve_over_seeds,
     read_runs,
@@ -63,6 +64,17 @@ def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
     assert n == 2 and mean == pytest.approx(sum(values) / 2)
     assert std == pytest.approx(abs(values[0] - values[1]) / 2**0.5)
     assert summarise(rows, "heldout_solved")[("tiny", "tdc", "default")][2] == 1
+
+
+def test_a_run_in_the_older_flat_layout_gives_the_same_row(experiment, tmp_path):
+    """The experiments from before run folders keep the agent's metrics beside run.json, not in agent/."""
+    flat = tmp_path / "flat/tiny/tdc/seed0"
+    shutil.copytree(experiment / "tiny/tdc/seed0", flat)
+    for f in (flat / "agent").iterdir():
+        f.rename(flat / f.name)
+    (flat / "agent").rmdir()
+    (row,) = collect(tmp_path / "flat")
+    assert row == next(r for r in collect(experiment) if r["seed"] == 0)
 
 
 def test_bad_run_folders_name_the_file(experiment, tmp_path):
