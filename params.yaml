@@ -142,6 +142,7 @@ agent:
     goal_features: 64   # (concat) the goal's width
     goal_norm: unit     # the goal mean-centred and L2-normalised, as the paper's embedding network outputs it
                         # (none: raw); it learns more (reports/experiments/agent_probes)
+    view: grid          # the maze as it is (the paper); egocentric: turned and centred on the agent
     net_arch: [64]      # SB3's policy and value heads
     precision: auto     # the extractor in bf16 where the CPU has bf16 units
   save_every: 50        # rollouts between resumable checkpoints

@@ -184,6 +184,9 @@ class PolicyParams(Section):
         description="concat: goal features beside the grid's; gru: the goal sets a GRU cell's state (the paper)",
     )
     goal_norm: Literal["none", "unit"] = Field("unit", description="unit: mean-centred, L2-normalised (the paper's)")
+    view: Literal["grid", "egocentric"] = Field(
+        "grid", description="grid: the maze as it is (the paper); egocentric: turned and centred on the agent"
+    )
     net_arch: list[int] = Field([64], description="SB3's policy and value MLPs after the features, each layer's width")
     precision: Literal["auto", "fp32", "bf16"] = Field("auto", description="auto: bf16 on bf16 units")
 

@@ -7,6 +7,8 @@ import zipfile
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from tiny import write_encoder
 
 from stages.agent.model_file import load_model
@@ -16,6 +18,7 @@ from stages.params import AgentParams, ParamsError, PolicyParams, TaskParams, pa
 from stages.records import read_mazes
 from stages.task import MazeSequence
 from stages.task.rewards import REWARDS
+from stages.world.maze import OBJ_AGENT
 
 TINY = AgentParams(
     datasets=["tiny8"], total_timesteps=256, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=2, save_every=1,
@@ -92,7 +95,8 @@ def random_obs(b=4, size=8, d=8):
 NET_VARIANTS = [
     dict(net="patch"), dict(net="conv"), dict(net="paper"), dict(net="patch", goal_input="gru"),
     dict(net="paper", goal_input="gru", goal_norm="unit"), dict(net="patch", goal_frame=True),
-    dict(net="conv", goal_frame=True),
+    dict(net="conv", goal_frame=True), dict(net="patch", view="egocentric"),
+    dict(net="paper", view="egocentric", goal_frame=True),
 ]  # fmt: skip
 
 
@@ -146,6 +150,50 @@ def test_the_paper_net_is_its_embedding_and_stride_2_convolutions(size):
     torch.testing.assert_close(ours.grid_features(obs), x.permute(0, 2, 3, 1), atol=1e-5, rtol=1e-5)
 
 
+def one_agent_grid(rng, size, x, y, d):
+    """int64[size, size, 3] codes (x, y) of random cells with the agent at (x, y) facing d."""
+    codes = np.stack([rng.integers(0, v, (size, size)) for v in (10, 6, 3)], axis=-1)
+    codes[x, y] = (OBJ_AGENT, 0, d)
+    return codes
+
+
+def test_the_egocentric_view_puts_what_the_agent_faces_above_it_and_its_right_to_the_right():
+    from stages.agent.policy import egocentric, egocentric_offsets
+
+    codes = np.ones((8, 8, 3), np.int64)
+    codes[3, 3] = (OBJ_AGENT, 0, 3)  # facing up: -y ahead, +x to its right
+    codes[3, 2, 0], codes[4, 3, 0], codes[3, 4, 0] = 2, 8, 4  # a wall ahead, the goal right, a door behind
+    view = egocentric(torch.from_numpy(codes)[None], egocentric_offsets(8))[0]
+    c = 8 - 3
+    assert view.shape == (12, 12, 3) and view[c, c].tolist() == [OBJ_AGENT, 0, 3]  # keeps its compass direction
+    assert (view[c - 1, c, 0], view[c, c + 1, 0], view[c + 1, c, 0]) == (2, 8, 4)
+    assert view[0, 0].tolist() == [0, 0, 0]  # off the grid: minigrid's "unseen"
+
+
+@settings(max_examples=50, deadline=None)
+@given(size=st.sampled_from([8, 16]), seed=st.integers(0, 2**31), d=st.integers(0, 3), data=st.data())
+def test_the_egocentric_view_is_the_same_when_the_world_turns_with_the_agent(size, seed, d, data):
+    """A quarter turn of the maze, the agent's direction turned with it, changes nothing the agent sees but
+    its own compass direction; and every cell of the grid's inside stays in view wherever it stands."""
+    from stages.agent.policy import egocentric, egocentric_offsets
+
+    x, y = data.draw(st.integers(1, size - 2)), data.draw(st.integers(1, size - 2))
+    codes = one_agent_grid(np.random.default_rng(seed), size, x, y, d)
+    turned = codes.transpose(1, 0, 2)[::-1].copy()  # (x, y) -> (W-1-y, x): clockwise on screen
+    turned[size - 1 - y, x, 2] = (d + 1) % 4
+    offsets = egocentric_offsets(size)
+    views = egocentric(torch.from_numpy(np.stack([codes, turned])), offsets)
+    c = size - 3
+    assert views[:, c, c].tolist() == [[OBJ_AGENT, 0, d], [OBJ_AGENT, 0, (d + 1) % 4]]
+    views[:, c, c, 2] = 0
+    assert torch.equal(views[0], views[1])
+    named = codes.copy()  # each cell's number as its object code, to find it in the view
+    named[..., 0] = 100 + np.arange(size * size).reshape(size, size)
+    named[x, y, 0] = OBJ_AGENT
+    seen = set(egocentric(torch.from_numpy(named)[None], offsets)[0, ..., 0].flatten().tolist())
+    assert {100 + i * size + j for i in range(1, size - 1) for j in range(1, size - 1) if (i, j) != (x, y)} <= seen
+
+
 def test_the_unit_goal_is_centred_and_normalised_and_the_gru_reads_it():
     from stages.agent.policy import GridGoalExtractor, unit_goal
 
@@ -193,8 +241,10 @@ def test_a_time_limit_end_is_bootstrapped_or_terminal(world, truncation):
 
 
 @pytest.mark.parametrize(
-    "policy", [dict(net="paper", channels=[4, 4, 8], hidden=16), dict(goal_input="gru", goal_norm="unit")],
-    ids=["paper-net", "gru-unit-goal"],
+    "policy",
+    [dict(net="paper", channels=[4, 4, 8], hidden=16), dict(goal_input="gru", goal_norm="unit"),
+     dict(view="egocentric")],
+    ids=["paper-net", "gru-unit-goal", "egocentric"],
 )  # fmt: skip
 def test_each_policy_option_trains_through_the_stage_reproducibly(world, tmp_path, policy):
     params = TINY.model_copy(
@@ -209,6 +259,7 @@ def test_each_policy_option_trains_through_the_stage_reproducibly(world, tmp_pat
     loaded = load_model(tmp_path / "0/tdc/model.zip")
     extractor = loaded.policy.features_extractor
     assert (extractor.net, extractor.goal_input) == (policy.get("net", "patch"), policy.get("goal_input", "concat"))
+    assert (extractor.view is not None) == ("view" in policy)  # the model file records a view not the grid's
     assert loaded.vf_coef == 1.0
 
 

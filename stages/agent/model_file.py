@@ -53,6 +53,7 @@ def policy_kwargs(policy: PolicyParams, bf16: bool) -> dict:
             "goal_features": policy.goal_features,
             "goal_input": policy.goal_input,
             "goal_norm": policy.goal_norm,
+            "view": policy.view,
             "bf16": bf16,
         },  # fmt: skip
         "normalize_images": False,  # the grid holds category codes, not pixels
@@ -78,11 +79,12 @@ def run_record(
     """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file
     (`observe_state`, `goal_frame`: the policy also sees φ(s), the checkpoint's frame; `actions`: the
     policy's action set, `task.actions`; files from before them lack the keys, meaning no and all, and
-    `goal_frame` and `actions` are written only when not so, so that a model of the paper's task has the
-    same bytes as before the options)."""
+    `goal_frame`, `actions` and the policy's `view` are written only when not so, so that a model of the
+    paper's task has the same bytes as before the options)."""
+    policy = params.policy.model_dump(exclude={"view"} if params.policy.view == "grid" else None)
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
-        "policy": params.policy.model_dump(), "bf16": bf16, "goal_dim": goal_dim,
+        "policy": policy, "bf16": bf16, "goal_dim": goal_dim,
         "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": observe_state,
         **({"goal_frame": True} if goal_frame else {}), **({"actions": actions} if actions != "all" else {}),
     }  # fmt: skip

@@ -19,6 +19,12 @@ Shapes (B observations, W = grid size, d = embedding size):
     goal_frame float[B, 3, W, W], the next checkpoint's frame of the video (`task.goal_frame`): its codes
              one-hot beside the grid's, 42 planes per cell, so that the grid net's first layer sees in
              each cell both where the agent is and where the video has it next
+    view "egocentric": the grid (and goal frame) as the agent sees it before the net: turned so that it
+             faces up the rows, its cell fixed at (W−3, W−3), 2W−4 cells a side so that every cell of the
+             maze's inside stays in view, cells off the grid coded 0 (minigrid's "unseen"); its own cell keeps
+             its compass direction. Forward, left and right then mean the same wherever the agent stands,
+             which helps agents generalise across layouts (Hill et al. 2020, "Environmental drivers of
+             systematic generalization in situated agents")
     goal_input "concat": out = [grid features, ReLU(Linear(goal) → goal_features)]
     goal_input "gru" (the paper's "hidden state set to the next checkpoint embedding"):
              out = GRUCell(input = grid features, state = Linear(goal) → hidden): the goal gates the
@@ -42,6 +48,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from stages.encoders.networks import VOCAB
+from stages.world.maze import DIR_TO_VEC, OBJ_AGENT
 
 #: Where each observation channel's codes start in a cell's one-hot planes: objects 0-10, colours 11-16, states 17-20.
 OFFSETS = (0, VOCAB[0], VOCAB[0] + VOCAB[1])
@@ -49,6 +56,7 @@ ONE_HOT = sum(VOCAB)
 NETS = ("patch", "conv", "paper")
 GOAL_INPUTS = ("concat", "gru")
 GOAL_NORMS = ("none", "unit")
+VIEWS = ("grid", "egocentric")
 #: Each net's widths and hidden size where params leave them unset (None).
 NET_DEFAULTS = {"patch": ((32, 64), 128), "conv": ((32, 64), 128), "paper": ((64, 128, 256), 512)}
 
@@ -70,6 +78,42 @@ def windows3x3(x: torch.Tensor) -> torch.Tensor:
     return win.reshape(b, rows, cols, 9 * c)
 
 
+def view_side(size: int, view: str) -> int:
+    """The side of the grid net's input: the grid's, or 2W − 4 for the egocentric view (`egocentric`)."""
+    return 2 * size - 4 if view == "egocentric" else size
+
+
+def egocentric_offsets(size: int) -> torch.Tensor:
+    """int64[2, 4, S, S]: per compass direction d, the (x, y) offset from the agent of each cell (row, col)
+    of the egocentric view, S = 2W − 4: row W − 3 − k lies k cells ahead, col W − 3 + k k cells right."""
+    side, centre = view_side(size, "egocentric"), size - 3
+    ahead = centre - torch.arange(side).view(side, 1)  # [S, 1]
+    right = torch.arange(side).view(1, side) - centre  # [1, S]
+    vec = torch.from_numpy(DIR_TO_VEC)
+    out = torch.empty(2, 4, side, side, dtype=torch.int64)
+    for d in range(4):
+        forward, rightward = vec[d], vec[(d + 1) % 4]  # a right turn is d + 1
+        for axis in range(2):
+            out[axis, d] = ahead * forward[axis] + right * rightward[axis]
+    return out
+
+
+def egocentric(codes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """int[B, W, W, C] codes indexed (x, y), the grid's own three channels first → int[B, S, S, C]: the
+    agent-centred view (`egocentric_offsets`); the agent's pose is read from the first three channels, so
+    frames stacked behind them (the goal frame) are seen from where the agent stands now."""
+    b, w, _, c = codes.shape
+    flat = codes.reshape(b, w * w, c)
+    cell = (flat[:, :, 0] == OBJ_AGENT).int().argmax(1)
+    direction = flat[torch.arange(b), cell, 2]
+    x = torch.div(cell, w, rounding_mode="floor").view(b, 1, 1) + offsets[0][direction]
+    y = (cell % w).view(b, 1, 1) + offsets[1][direction]
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < w)
+    index = (x.clamp(0, w - 1) * w + y.clamp(0, w - 1)).view(b, -1, 1).expand(-1, -1, c)
+    seen = flat.gather(1, index) * inside.view(b, -1, 1)
+    return seen.view(b, x.shape[1], x.shape[2], c)
+
+
 def unit_goal(goal: torch.Tensor) -> torch.Tensor:
     """Mean-centred, L2-normalised rows (an all-zero goal, after the last checkpoint, stays zero)."""
     g = goal - goal.mean(dim=1, keepdim=True)
@@ -88,22 +132,23 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         goal_features: int = 64,
         goal_input: str = "concat",
         goal_norm: str = "none",
+        view: str = "grid",
         bf16: bool = False,
     ):
         grid = observation_space["grid"]
         if len(grid.shape) != 3 or grid.shape[0] != 3 or grid.shape[1] != grid.shape[2]:
             raise ValueError(f"grid observations must be channel-first [3, W, W] (VecTransposeImage), got {grid.shape}")
         for name, value, allowed in (("net", net, NETS), ("goal_input", goal_input, GOAL_INPUTS),
-                                     ("goal_norm", goal_norm, GOAL_NORMS)):  # fmt: skip
+                                     ("goal_norm", goal_norm, GOAL_NORMS), ("view", view, VIEWS)):  # fmt: skip
             if value not in allowed:
                 raise ValueError(f"{name} = {value!r}: must be one of {list(allowed)}")
         channels = tuple(channels or NET_DEFAULTS[net][0])
         hidden = hidden or NET_DEFAULTS[net][1]
         if len(channels) != (3 if net == "paper" else 2):
             raise ValueError(f"channels = {list(channels)}: net {net!r} takes {3 if net == 'paper' else 2} widths")
-        size = grid.shape[1]
+        size = view_side(grid.shape[1], view)
         if size % 4:
-            raise ValueError(f"grid side {size}: two halvings need a multiple of 4")
+            raise ValueError(f"grid side {size} (view {view!r}): two halvings need a multiple of 4")
         has_goal = "goal" in observation_space.spaces
         #: Frames one-hot side by side in each cell: the grid, and the goal frame where observed.
         self.frames = ("grid", "goal_frame") if "goal_frame" in observation_space.spaces else ("grid",)
@@ -117,6 +162,8 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         # A code's one-hot plane in each channel's block (the three channels' planes side by side).
         offsets = [o + ONE_HOT * f for f in range(len(self.frames)) for o in OFFSETS]
         self.register_buffer("offsets", torch.tensor(offsets), persistent=False)
+        ego = egocentric_offsets(grid.shape[1]) if view == "egocentric" else None
+        self.register_buffer("view", ego, persistent=False)  # None: the grid as it is
         if net == "patch":
             c1, c2 = channels
             self.cells = nn.Sequential(nn.Linear(4 * planes, c1), nn.ReLU())
@@ -154,6 +201,8 @@ class GridGoalExtractor(BaseFeaturesExtractor):
     def grid_features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """The grid net's output, float[B, ...] (`fc` flattens it)."""
         codes = torch.cat([obs[f] for f in self.frames], dim=1).long().permute(0, 2, 3, 1)  # [B, W, W, 3·F]
+        if self.view is not None:
+            codes = egocentric(codes, self.view)
         if self.net == "conv":
             return self.convs(self.one_hot(codes).permute(0, 3, 1, 2))
         if self.net == "paper":
