@@ -84,34 +84,34 @@ def view_side(size: int, view: str) -> int:
 
 
 def egocentric_offsets(size: int) -> torch.Tensor:
-    """int64[2, 4, S, S]: per compass direction d, the (x, y) offset from the agent of each cell (row, col)
-    of the egocentric view, S = 2W − 4: row W − 3 − k lies k cells ahead, col W − 3 + k k cells right."""
-    side, centre = view_side(size, "egocentric"), size - 3
+    """int64[4, S, S]: per compass direction d, where each cell (row, col) of the egocentric view lies
+    relative to the agent's cell, S = 2W − 4 (row W − 3 − k is k cells ahead, col W − 3 + k k cells right),
+    as an offset into the grid padded by W − 2 cells each side (`egocentric`), so that none falls off it."""
+    side, centre, padded = view_side(size, "egocentric"), size - 3, 3 * size - 4
     ahead = centre - torch.arange(side).view(side, 1)  # [S, 1]
     right = torch.arange(side).view(1, side) - centre  # [1, S]
     vec = torch.from_numpy(DIR_TO_VEC)
-    out = torch.empty(2, 4, side, side, dtype=torch.int64)
+    out = torch.empty(4, side, side, dtype=torch.int64)
     for d in range(4):
         forward, rightward = vec[d], vec[(d + 1) % 4]  # a right turn is d + 1
-        for axis in range(2):
-            out[axis, d] = ahead * forward[axis] + right * rightward[axis]
+        dx, dy = ahead * forward[0] + right * rightward[0], ahead * forward[1] + right * rightward[1]
+        out[d] = dx * padded + dy
     return out
 
 
 def egocentric(codes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """int[B, W, W, C] codes indexed (x, y), the grid's own three channels first → int[B, S, S, C]: the
-    agent-centred view (`egocentric_offsets`); the agent's pose is read from the first three channels, so
-    frames stacked behind them (the goal frame) are seen from where the agent stands now."""
+    agent-centred view (`egocentric_offsets`), cells off the grid 0; the agent's pose is read from the first
+    three channels, so frames stacked behind them (the goal frame) are seen from where the agent stands now."""
     b, w, _, c = codes.shape
-    flat = codes.reshape(b, w * w, c)
-    cell = (flat[:, :, 0] == OBJ_AGENT).int().argmax(1)
-    direction = flat[torch.arange(b), cell, 2]
-    x = torch.div(cell, w, rounding_mode="floor").view(b, 1, 1) + offsets[0][direction]
-    y = (cell % w).view(b, 1, 1) + offsets[1][direction]
-    inside = (x >= 0) & (x < w) & (y >= 0) & (y < w)
-    index = (x.clamp(0, w - 1) * w + y.clamp(0, w - 1)).view(b, -1, 1).expand(-1, -1, c)
-    seen = flat.gather(1, index) * inside.view(b, -1, 1)
-    return seen.view(b, x.shape[1], x.shape[2], c)
+    pad, padded = w - 2, 3 * w - 4
+    cell = (codes[..., 0].reshape(b, w * w) == OBJ_AGENT).int().argmax(1)
+    x, y = torch.div(cell, w, rounding_mode="floor"), cell % w
+    direction = codes[torch.arange(b), x, y, 2]
+    rows = F.pad(codes, (0, 0, pad, pad, pad, pad)).reshape(b * padded * padded, c)
+    agent = torch.arange(b) * padded * padded + (x + pad) * padded + (y + pad)
+    index = agent.view(b, 1, 1) + offsets[direction]  # one row per view cell: a single gather
+    return rows.index_select(0, index.view(-1)).view(*index.shape, c)
 
 
 def unit_goal(goal: torch.Tensor) -> torch.Tensor:
