@@ -477,16 +477,16 @@ def unseen_mazes(root: Path, out: Path) -> str:
                         "timesteps")  # fmt: skip
             parts.append(f"![{name}: held-out mazes solved against timesteps](report/{name}_heldout.png)")
         rows = [r for r in read_runs(path) if r.get("heldout_solved") is not None]
-        if rows:
-            best = max(rows, key=lambda r: (r["heldout_solved"], -r["seed"]))
+        for dataset in sorted({r["dataset"] for r in rows}):  # each grid's best run, so that 16×16 shows too
+            best = max((r for r in rows if r["dataset"] == dataset), key=lambda r: (r["heldout_solved"], -r["seed"]))
             folders = [p.parent for p in sorted(experiment.rglob("run.json"))
                        if all(load(p).get(k) == best[k] for k in ("dataset", "reward", "variant", "seed"))]  # fmt: skip
             gif = folders[0] / "eval/agent.gif" if folders else None
             if gif is not None and gif.exists():
                 parts.append(
-                    f"The best run ({best['variant']}, seed {best['seed']}: {fmt(best['heldout_solved'], True)} of "
-                    f"held-out mazes) on its first training and held-out mazes: [`{gif.relative_to(root)}`]"
-                    f"({gif.relative_to(root / 'reports')})."
+                    f"The best {dataset} run ({best['reward']} {best['variant']}, seed {best['seed']}: "
+                    f"{fmt(best['heldout_solved'], True)} of held-out mazes) on its first training and held-out "
+                    f"mazes: [`{gif.relative_to(root)}`]({gif.relative_to(root / 'reports')})."
                 )
     return "\n\n".join(parts) or f"_Not run: no `{EXPERIMENTS / UNSEEN}*` experiment committed._"
 

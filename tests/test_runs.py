@@ -117,6 +117,7 @@ def test_the_report_draws_each_unseen_mazes_experiment_over_its_seeds(experiment
     text = unseen_mazes(tmp_path, out)
     assert (out / "unseen_mazes_tiny_heldout.png").exists() and "held-out solved" in text
     assert "(experiments/unseen_mazes_tiny/tiny/tdc/seed0/eval/agent.gif)" in text  # the best (evaluated) run
+    assert "The best tiny run (tdc default, seed 0:" in text  # one line per grid
     assert unseen_mazes(tmp_path / "elsewhere", out).startswith("_Not run")
 
 
