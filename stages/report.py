@@ -482,7 +482,7 @@ def unseen_mazes(root: Path, out: Path) -> str:
             folders = [p.parent for p in sorted(experiment.rglob("run.json"))
                        if all(load(p).get(k) == best[k] for k in ("dataset", "reward", "variant", "seed"))]  # fmt: skip
             gif = folders[0] / "eval/agent.gif" if folders else None
-            if gif is not None and gif.exists():
+            if gif is not None and gif.exists() and best["heldout_solved"] > 0:  # a run that solves none shows nothing
                 parts.append(
                     f"The best {dataset} run ({best['reward']} {best['variant']}, seed {best['seed']}: "
                     f"{fmt(best['heldout_solved'], True)} of held-out mazes) on its first training and held-out "

@@ -116,8 +116,16 @@ def test_the_report_draws_each_unseen_mazes_experiment_over_its_seeds(experiment
     out.mkdir(parents=True)
     text = unseen_mazes(tmp_path, out)
     assert (out / "unseen_mazes_tiny_heldout.png").exists() and "held-out solved" in text
+    metrics = exp / "tiny/tdc/seed0/eval/metrics.json"
+    solved = json.loads(metrics.read_text())["heldout"]["deterministic"]["solved_fraction"]
+    assert ("agent.gif" in text) == (solved > 0)  # a best run that solves no held-out maze is not shown
+    m = json.loads(metrics.read_text())
+    m["heldout"]["deterministic"]["solved_fraction"] = 0.5
+    metrics.write_text(json.dumps(m))
+    write_runs(exp)
+    text = unseen_mazes(tmp_path, out)
     assert "(experiments/unseen_mazes_tiny/tiny/tdc/seed0/eval/agent.gif)" in text  # the best (evaluated) run
-    assert "The best tiny run (tdc default, seed 0:" in text  # one line per grid
+    assert "The best tiny run (tdc default, seed 0: 50.0 % of held-out mazes)" in text  # one line per grid
     assert unseen_mazes(tmp_path / "elsewhere", out).startswith("_Not run")
 
 
