@@ -478,7 +478,8 @@ def unseen_mazes(root: Path, out: Path) -> str:
             parts.append(f"![{name}: held-out mazes solved against timesteps](report/{name}_heldout.png)")
         rows = [r for r in read_runs(path) if r.get("heldout_solved") is not None]
         for dataset in sorted({r["dataset"] for r in rows}):  # each grid's best run, so that 16×16 shows too
-            best = max((r for r in rows if r["dataset"] == dataset), key=lambda r: (r["heldout_solved"], -r["seed"]))
+            best = max((r for r in rows if r["dataset"] == dataset),  # ties: the fewest steps, then the first seed
+                       key=lambda r: (r["heldout_solved"], -(r.get("heldout_steps_ratio") or float("inf")), -r["seed"]))
             folders = [p.parent for p in sorted(experiment.rglob("run.json"))
                        if all(load(p).get(k) == best[k] for k in ("dataset", "reward", "variant", "seed"))]  # fmt: skip
             gif = folders[0] / "eval/agent.gif" if folders else None
