@@ -42,11 +42,6 @@ def policy_readout(model: PPO, obs: dict) -> tuple[np.ndarray, float]:
     return probs, value
 
 
-def policy_actions(env: MazeSequenceEnv) -> np.ndarray:
-    """The world's action of each of the policy's (`task.actions`)."""
-    return np.arange(len(ACTIONS)) if env.action_set is None else env.action_set
-
-
 def lookahead(model: PPO, env: MazeSequenceEnv, gamma: float) -> np.ndarray:
     """r + γ·V(s') of each of the policy's actions from the env's present state (0 after a termination);
     the state is kept."""
@@ -69,7 +64,7 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
     """Play the condition's first sequence deterministically to its episode's end (one sub-env); its last
     stretch without progress, and the policy's readout where that stretch leaves the expert's path."""
     env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
-    world = policy_actions(env)
+    world = env.world_actions(np.arange(env.single_action_space.n))  # the world's action of each of the policy's
     obs, _ = env.reset()
     paid, solved, steps, end = -1, 0, 0, "step limit"
     stretch_start, frame, visited, divergence = 0, 0, {obs["grid"][0].tobytes()}, None
