@@ -137,6 +137,9 @@ class TaskParams(Section):
         0.0, ge=0.0, le=100.0, description="potential-based shaping γΦ(s′) − Φ(s), Φ = −‖φ(s) − φ(goal)‖ (0: off)"
     )
     observe_state: bool = Field(False, description="the policy also sees φ(s), its own state's embedding")
+    observe_action: bool = Field(
+        False, description="the policy also sees its own previous action (one-hot; none on a maze's first step)"
+    )
     goal_checkpoints: bool = Field(
         False, description="each maze's last frame (the agent on its goal) is a checkpoint too (the paper: no)"
     )

@@ -1,6 +1,7 @@
 """The task's options beyond the paper's rule (issue 23): random starts within the train split, the
 soft-order window, τ from the embedding's step scale, unit embeddings, potential-based shaping, the
-agent's own φ(s) in the observation, the held-out curve the agent stage logs; and the maze action set."""
+agent's own φ(s) and its previous action in the observation, the held-out curve the agent stage logs;
+and the maze action set."""
 
 import numpy as np
 import pytest
@@ -158,6 +159,42 @@ def test_the_policy_sees_the_next_checkpoints_frame_when_asked(tiny8, tmp_path):
     with torch.no_grad():
         extract = model.policy.features_extractor
         assert not torch.allclose(extract(obs_t), extract(moved))  # the frame reaches the features
+
+
+def test_the_policy_sees_its_previous_action_when_asked(tiny8, tmp_path):
+    import torch
+
+    from stages.agent.model_file import load_model, read_run_record, trained_task
+
+    ds, demos, encoder = tiny8
+    task = TaskParams(observe_action=True, actions="maze", time_limit=3)
+    env = make_env(ds, "sparse", 4, task, 2, demos, None).env  # either reward: sparse too
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"grid", "action"} and obs["action"].shape == (2, 4) and not obs["action"].any()
+    obs, *_ = env.step(np.array([1, 3]))  # the policy's action numbers (maze set), not the world's
+    np.testing.assert_array_equal(obs["action"], np.eye(4, dtype=np.float32)[[1, 3]])
+    for _ in range(2):  # no progress: the time limit ends the episode, and the next step begins one
+        obs, _, _, truncated, _ = env.step(np.array([0, 0]))
+    assert truncated.all() and obs["action"].any()
+    obs, *_ = env.step(np.array([2, 2]))  # the restart: the agent is back at a maze's start
+    assert not obs["action"].any()
+    state = env.get_state()
+    env.step(np.array([1, 1]))
+    env.set_state(state)  # resume files carry it
+    np.testing.assert_array_equal(env._last_action, [-1, -1])
+    m = run_agent("tiny8", ds, "tdc", 4, TaskParams(observe_action=True, time_limit=10), TINY, demos, encoder,
+                  tmp_path / "model.zip", tmp_path / "rep", pairs=PAIRS)  # fmt: skip
+    assert m["timesteps"] == 128 and read_run_record(tmp_path / "model.zip")["observe_action"] is True
+    model = load_model(tmp_path / "model.zip")
+    assert trained_task(TaskParams(), model.maze_run).observe_action  # evaluate plays it as it was trained
+    played = make_env(ds, "tdc", 4, TaskParams(observe_action=True, time_limit=10), 1, demos, encoder).env
+    obs_t, _ = model.policy.obs_to_tensor(played.step(np.array([2]))[0])
+    extract = model.policy.features_extractor
+    with torch.no_grad():
+        features = extract(obs_t)
+        assert features.shape[1] == 16 + 8 + 7  # grid, goal, then the action one-hot as it is
+        torch.testing.assert_close(features[:, -7:], obs_t["action"])
+        assert not torch.allclose(features, extract({**obs_t, "action": obs_t["action"].roll(1, 1)}))
 
 
 def test_the_agent_logs_its_held_out_share(tiny8, tmp_path):

@@ -1,7 +1,7 @@
 """The task's numba kernels against their specification (stages/task/reference.py), step for step:
 rewards, ends, observations, goal and state embeddings and infos over random mazes, actions, τ (given
 or a fraction of the step scale, on raw or unit embeddings), windows, starts, shaping, time limits,
-checkpoint spacings and both rewards."""
+checkpoint spacings, the previous action observed or not, and both rewards."""
 
 import numpy as np
 import pytest
@@ -60,6 +60,7 @@ def same(kernel, ref, where):
     start=st.sampled_from(["first", "random"]),
     shaping=st.sampled_from([0.0, 0.0, 0.5]),
     observe_state=st.booleans(),
+    observe_action=st.booleans(),
     goal_frame=st.booleans(),
     goal_checkpoints=st.booleans(),
     time_limit=st.sampled_from([2, 6, 40]),
@@ -68,8 +69,8 @@ def same(kernel, ref, where):
     seed=st.integers(0, 2**16),
 )
 def test_the_kernel_follows_the_reference(
-    worlds, size, reward, every, tau, tau_fraction, norm, window, start, shaping, observe_state, goal_frame,
-    goal_checkpoints, time_limit, goal_reward, guide, seed,
+    worlds, size, reward, every, tau, tau_fraction, norm, window, start, shaping, observe_state, observe_action,
+    goal_frame, goal_checkpoints, time_limit, goal_reward, guide, seed,
 ):  # fmt: skip
     demos, mazes = worlds[size]
     seq = MazeSequence.from_demos(demos, size, every, goal_checkpoints=goal_checkpoints)
@@ -77,7 +78,7 @@ def test_the_kernel_follows_the_reference(
     task = TaskParams(
         tau=tau, tau_fraction=tau_fraction, embedding_norm=norm, window=window, start=start, time_limit=time_limit,
         goal_reward=goal_reward, shaping=shaping if embedding else 0.0, observe_state=observe_state and embedding,
-        goal_frame=goal_frame and embedding,
+        goal_frame=goal_frame and embedding, observe_action=observe_action,
     )  # fmt: skip
     encoder = exact if embedding else None
     env = MazeSequenceEnv(seq, 1, reward, encoder, task, gamma=0.9)

@@ -74,19 +74,21 @@ RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf1
 
 def run_record(
     dataset: str, grid_size: int, reward: str, every: int, params: AgentParams, bf16: bool, goal_dim,
-    observe_state: bool = False, goal_frame: bool = False, actions: str = "all",
+    task: TaskParams,
 ):  # fmt: skip
-    """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file
-    (`observe_state`, `goal_frame`: the policy also sees φ(s), the checkpoint's frame; `actions`: the
-    policy's action set, `task.actions`; files from before them lack the keys, meaning no and all, and
-    `goal_frame`, `actions` and the policy's `view` are written only when not so, so that a model of the
-    paper's task has the same bytes as before the options)."""
+    """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file, with
+    what of `task` the policy sees and does (`observe_state`, `observe_action`, `goal_frame`, `actions`);
+    files from before an option lack its key, meaning no (all), and all but `observe_state` (and the
+    policy's `view`) are written only when not so, so that a model of the paper's task has the same bytes
+    as before the options."""
     policy = params.policy.model_dump(exclude={"view"} if params.policy.view == "grid" else None)
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
         "policy": policy, "bf16": bf16, "goal_dim": goal_dim,
-        "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": observe_state,
-        **({"goal_frame": True} if goal_frame else {}), **({"actions": actions} if actions != "all" else {}),
+        "learning_rate": params.learning_rate, "clip_range": params.clip_range, "observe_state": task.observe_state,
+        **({"observe_action": True} if task.observe_action else {}),
+        **({"goal_frame": True} if task.goal_frame else {}),
+        **({"actions": task.actions} if task.actions != "all" else {}),
     }  # fmt: skip
 
 
@@ -95,6 +97,7 @@ def trained_task(task: TaskParams, run: dict) -> TaskParams:
     return task.model_copy(
         update={
             "observe_state": bool(run.get("observe_state")),
+            "observe_action": bool(run.get("observe_action")),
             "goal_frame": bool(run.get("goal_frame")),
             "actions": run.get("actions", "all"),
         }
@@ -111,13 +114,16 @@ def rebuilt_objects(run: dict) -> dict:
             obs["state"] = obs["goal"]
         if run.get("goal_frame"):
             obs["goal_frame"] = obs["grid"]
+    actions = len(ACTION_SETS[run.get("actions", "all")])
+    if run.get("observe_action"):
+        obs["action"] = spaces.Box(0.0, 1.0, (actions,), dtype=np.float32)
     agent = AgentParams(learning_rate=run["learning_rate"], clip_range=run["clip_range"])
     return {
         "policy_class": MultiInputActorCriticPolicy,
         "policy_kwargs": policy_kwargs(PolicyParams(**run["policy"]), run["bf16"]),
         **schedules(agent),
         "observation_space": spaces.Dict(obs),
-        "action_space": spaces.Discrete(len(ACTION_SETS[run.get("actions", "all")])),
+        "action_space": spaces.Discrete(actions),
         "rollout_buffer_class": DictRolloutBuffer,
         "_last_obs": None,  # the env is reset before training goes on
         "_last_episode_starts": None,

@@ -16,6 +16,9 @@ Shapes (B observations, W = grid size, d = embedding size):
              L2-normalised first, as the paper's embedding network outputs φ
     state    float[B, d], the agent's own φ(s) (`task.observe_state`), normed as the goal and joined to
              it: [goal, state] takes the goal's place below
+    action   float[B, A], the policy's previous action one-hot (`task.observe_action`): joined to the
+             extractor's output as it is, so that the heads can keep a turn going (left after right
+             undoes it; a memoryless argmax policy can swing between two poses for ever)
     goal_frame float[B, 3, W, W], the next checkpoint's frame of the video (`task.goal_frame`): its codes
              one-hot beside the grid's, 42 planes per cell, so that the grid net's first layer sees in
              each cell both where the agent is and where the video has it next
@@ -153,7 +156,9 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         #: Frames one-hot side by side in each cell: the grid, and the goal frame where observed.
         self.frames = ("grid", "goal_frame") if "goal_frame" in observation_space.spaces else ("grid",)
         self.planes = planes = ONE_HOT * len(self.frames)
-        features = hidden + (goal_features if has_goal and goal_input == "concat" else 0)
+        #: the previous action's width (`task.observe_action`), 0 where not observed
+        self.actions = observation_space["action"].shape[0] if "action" in observation_space.spaces else 0
+        features = hidden + (goal_features if has_goal and goal_input == "concat" else 0) + self.actions
         super().__init__(observation_space, features)
         self.net, self.goal_input, self.goal_norm = net, goal_input, goal_norm
         # bf16 autocast of the extractor (outputs back to fp32 for SB3's heads), in rollouts and updates
@@ -221,10 +226,11 @@ class GridGoalExtractor(BaseFeaturesExtractor):
 
     def _features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         features = self.fc(self.grid_features(obs))
-        if self.goal_net is None:
-            return features
-        norm = unit_goal if self.goal_norm == "unit" else (lambda x: x)
-        goal = norm(obs["goal"]) if "state" not in obs else torch.cat([norm(obs["goal"]), norm(obs["state"])], 1)
-        if self.gru is None:
-            return torch.cat([features, self.goal_net(goal)], dim=1)
-        return self.gru(features, self.goal_net(goal))
+        if self.goal_net is not None:
+            norm = unit_goal if self.goal_norm == "unit" else (lambda x: x)
+            goal = norm(obs["goal"]) if "state" not in obs else torch.cat([norm(obs["goal"]), norm(obs["state"])], 1)
+            if self.gru is None:
+                features = torch.cat([features, self.goal_net(goal)], dim=1)
+            else:
+                features = self.gru(features, self.goal_net(goal))
+        return torch.cat([features, obs["action"].to(features.dtype)], dim=1) if self.actions else features

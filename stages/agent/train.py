@@ -365,16 +365,7 @@ def run_agent(
         goal = env.observation_space.spaces.get("goal")
         bf16 = model.policy.features_extractor.dtype == torch.bfloat16
         model.maze_run = run_record(
-            dataset_name,
-            dataset.grid_size,
-            reward,
-            checkpoint_every,
-            params,
-            bf16,
-            goal and goal.shape[0],
-            task.observe_state,
-            task.goal_frame,
-            task.actions,
+            dataset_name, dataset.grid_size, reward, checkpoint_every, params, bf16, goal and goal.shape[0], task
         )
         setup_seconds = time.perf_counter() - t0
 

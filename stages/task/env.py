@@ -27,11 +27,13 @@ checkpoint paid and no goal reached (for sparse: no goal reached).
 Observation: Dict(grid = uint8[W, W, 3] minigrid full-grid encoding, goal = float32[d] the next
 checkpoint's φ, zeros once none is left; with `task.observe_state` also state = float32[d], the
 agent's own φ(s); with `task.goal_frame` also goal_frame = uint8[W, W, 3], the next checkpoint's
-frame of the video, zeros once none is left); `sparse` has `grid` only. φ runs once per distinct
-state (`cache.py`), in few calls: the first time an agent enters a maze, every state of its start
-room is encoded at once (`sequence.start_room_states`, in batches of `TABLE_BATCH`); later a new
-state is encoded with its three turned twins. An encoder call has a fixed cost several times that
-of a frame, and a learning agent starts near random, visiting most of its start room in its first
+frame of the video, zeros once none is left); `sparse` has `grid` only; with `task.observe_action`
+(either reward) also action = float32[A], the policy's previous action one-hot, zeros on a maze's first
+step (a memoryless policy's most likely actions can undo each other, left then right, for ever).
+φ runs once per distinct state (`cache.py`), in few calls: the first time an agent enters a maze, every
+state of its start room is encoded at once (`sequence.start_room_states`, in batches of `TABLE_BATCH`);
+later a new state is encoded with its three turned twins. An encoder call has a fixed cost several times
+that of a frame, and a learning agent starts near random, visiting most of its start room in its first
 few hundred steps (README, Speed). The step itself is `rule.step`, one numba call.
 
 info (gymnasium vector style, a `_key` mask beside each key):
@@ -144,6 +146,11 @@ class MazeSequenceEnv(VectorEnv):
 
         self.tau = task.tau
         grid = spaces.Box(0, 255, (w, w, 3), dtype=np.uint8)
+        #: the world's action of each of the policy's (`task.actions`); None: the identity, all seven
+        self.action_set = None if task.actions == "all" else np.array(ACTION_SETS[task.actions], np.int64)
+        self.single_action_space = spaces.Discrete(NUM_ACTIONS if self.action_set is None else len(self.action_set))
+        seen_action = {"action": spaces.Box(0.0, 1.0, (self.single_action_space.n,), np.float32)}
+        seen_action = seen_action if task.observe_action else {}
         if self._embedding:
             checkpoint_emb = self._embed_checkpoints(encoder, task.embed_batch)
             if task.embedding_norm == "unit":
@@ -170,15 +177,12 @@ class MazeSequenceEnv(VectorEnv):
             if task.goal_frame:
                 observed["goal_frame"] = grid
                 self.checkpoint_frames = np.concatenate([sequence.checkpoint_obs, np.zeros((1, w, w, 3), np.uint8)])
-            self.single_observation_space = spaces.Dict(observed)
+            self.single_observation_space = spaces.Dict({**observed, **seen_action})
         else:
-            self.encoder, self.single_observation_space = None, spaces.Dict({"grid": grid})
+            self.encoder, self.single_observation_space = None, spaces.Dict({"grid": grid, **seen_action})
             # The kernels take arrays of the right types either way.
             self.checkpoint_emb = np.zeros((1, 1), np.float32)
             self.cache = EmbeddingCache(lambda f: np.zeros((len(f), 1), np.float32), 1, capacity=2)
-        #: the world's action of each of the policy's (`task.actions`); None: the identity, all seven
-        self.action_set = None if task.actions == "all" else np.array(ACTION_SETS[task.actions], np.int64)
-        self.single_action_space = spaces.Discrete(NUM_ACTIONS if self.action_set is None else len(self.action_set))
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
 
@@ -190,6 +194,7 @@ class MazeSequenceEnv(VectorEnv):
         self._autoreset = self._flags[RESTART]
         self._num_ended = 0  # episodes that ended on the last step
         self._potential = np.zeros(n)  # shaping's Φ of each env's current state
+        self._last_action = np.full(n, -1, np.int64)  # the policy's, −1 on a maze's first step (observe_action)
         # What the step reads of `task` beyond the kernels' rule (plain attributes: a step is ~16 µs).
         self._shaping, self._goal_frame = task.shaping, task.goal_frame
         self._uses_state = self._embedding and (task.observe_state or task.shaping > 0)
@@ -305,7 +310,8 @@ class MazeSequenceEnv(VectorEnv):
         b = self.batch
         return {"grids": b.grids.copy(), "state": b.state.copy(), "door_pos": b.door_pos.copy(),
                 "episode": self.episode.copy(), "flags": self._flags.copy(), "potential": self._potential.copy(),
-                "num_ended": np.array(self._num_ended), "seed": np.array(self._rule.seed)}  # fmt: skip
+                "num_ended": np.array(self._num_ended), "seed": np.array(self._rule.seed),
+                "last_action": self._last_action.copy()}  # fmt: skip
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         b = self.batch
@@ -317,6 +323,8 @@ class MazeSequenceEnv(VectorEnv):
                 raise ValueError(f"env state {key!r}: shape {got}, expected {target.shape}")
             target[...] = state[key]  # in place: the kernels hold these arrays
         self._num_ended = int(state["num_ended"])
+        # A state saved before `observe_action` existed is of a run that never observed it.
+        self._last_action[:] = state.get("last_action", -1)
         self._set_rule(int(state["seed"]))
 
     # ------------------------------------------------------------ gymnasium API
@@ -349,7 +357,16 @@ class MazeSequenceEnv(VectorEnv):
                 self._potential[envs] = self._potentials(phi)[envs]
                 if self.task.observe_state:
                     obs["state"] = phi
+        self._last_action[envs] = -1
+        if self.task.observe_action:
+            obs["action"] = self._action_one_hot()
         return obs, self._infos()
+
+    def _action_one_hot(self) -> np.ndarray:
+        out = np.zeros((self.num_envs, self.single_action_space.n), np.float32)
+        has = np.flatnonzero(self._last_action >= 0)
+        out[has, self._last_action[has]] = 1.0
+        return out
 
     def world_actions(self, actions: np.ndarray) -> np.ndarray:
         """The world's actions (minigrid's numbers) of the policy's; ValueError on one outside its set."""
@@ -362,7 +379,8 @@ class MazeSequenceEnv(VectorEnv):
         return self.action_set[actions]
 
     def step(self, actions):
-        actions = self.world_actions(as_actions(actions, self.num_envs))
+        chosen = as_actions(actions, self.num_envs)
+        actions = self.world_actions(chosen)
         n, c, embedding = self.num_envs, self.cache, self._embedding
         restarted = self._autoreset.copy() if self._shaping else None
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
@@ -393,5 +411,8 @@ class MazeSequenceEnv(VectorEnv):
                 obs["state"] = phi
         if self._goal_frame:
             obs["goal_frame"] = self.checkpoint_frames[self.pointer]
+        if self.task.observe_action:  # none on a maze's first step: after a goal, or a restart
+            self._last_action[:] = np.where(counts[INFO_MAZE_STEPS] > 0, chosen, -1)
+            obs["action"] = self._action_one_hot()
         infos = self._infos(counts, scores, endings)
         return obs, scores[REWARD], endings[OUT_TERMINATED], endings[OUT_TRUNCATED], infos

@@ -14,6 +14,8 @@ also pays shaping·(γΦ(s′) − Φ(s)), Φ(s) = −‖φ(s) − φ(next check
 terminated; a restart step pays nothing). φ is the encoder's embedding, mean-centred on the
 checkpoints' mean and L2-normalised under `embedding_norm: unit`; `tau_fraction` makes τ that
 fraction of the median ‖φ(t) − φ(t + 1)‖ over the sequence's consecutive-frame sample.
+With `observe_action` the observation also holds the step's action one-hot, zeros where the agent stands
+at a maze's start (a new episode, or the maze after a goal).
 """
 
 import gymnasium
@@ -105,6 +107,7 @@ class ReferenceTask:
             obs, info = self.reset()
             return obs, 0.0, False, False, info
         obs, _, goal, _, _ = self.env.step(int(action))
+        self.action = int(action)
         self.maze_steps += 1
         reward, progress, terminated = 0.0, False, False
         visited = [obs]
@@ -136,6 +139,10 @@ class ReferenceTask:
 
     def observation(self):
         out = {"grid": self.obs}
+        if self.task.observe_action:
+            out["action"] = np.zeros(self.env.action_space.n, np.float32)
+            if self.maze_steps > 0:
+                out["action"][self.action] = 1.0
         if self.embedding:
             c = self.seq.num_checkpoints
             out["goal"] = (
