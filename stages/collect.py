@@ -5,7 +5,10 @@ become `<out>/<dataset>/<reward>/<variant>_seed<agent.seed>/`, the run folder `s
 reads: `run.json` (dataset, reward, variant, seed, the encoder's md5, the experiment's name and
 commit), `agent/` and `eval/` (the stages' reports at that commit), `model.zip` (from DVC's cache);
 each encoder once, `<out>/encoders/<dataset>/<reward>.safetensors`.
-Then `runs.tsv` and the comparison figures are written.
+Then `runs.tsv` and the comparison figures are written. A run whose agent or evaluate stage is stale in
+the experiment (its dvc.lock entry holds other params than the experiment's params.yaml: an experiment
+that ran some stages alone, `dvc exp run ... evaluate@maze16_10k-tdc`, keeps its parent's other runs)
+is not one of its runs, and is left out.
 
     dvc exp run --queue -S agent.seed=1 ... ; dvc queue start --jobs 2    # the grid
     python -m stages.collect reports/experiments/default_seeds --variant default            # every experiment
@@ -21,7 +24,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import yaml
+from dvc.utils.serialize import parse_yaml
 
 from stages.atomic import atomic_path
 from stages.encoders.kinds import PAYING
@@ -49,6 +52,29 @@ def experiments() -> dict[str, str]:
 
 def tracked_files(sha: str, folder: Path) -> list[str]:
     return git("ls-tree", "-r", "--name-only", sha, folder.as_posix()).splitlines()
+
+
+def stage_names(dataset: str, reward: str) -> tuple[str, str]:
+    """The DVC stages of one agent run: its agent stage and its evaluate stage."""
+    if reward == "sparse":
+        return f"agent_sparse@{dataset}", f"evaluate_sparse@{dataset}"
+    return f"agent@{dataset}-{reward}", f"evaluate@{dataset}-{reward}"
+
+
+def ran_with(lock: dict, params: dict, stage: str) -> bool:
+    """Whether `stage`'s dvc.lock entry was run with `params` (params.yaml): its every recorded param the same."""
+    entry = lock.get("stages", {}).get(stage)
+    if entry is None:
+        return False
+    for key, value in entry.get("params", {}).get("params.yaml", {}).items():
+        node = params
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                return False
+            node = node[part]
+        if node != value:
+            return False
+    return True
 
 
 def collect_run(sha: str, name: str, dataset: str, reward: str, variant: str, seed: int, out: Path) -> Path:
@@ -104,11 +130,17 @@ def collect(out: Path, variant: str, names: list[str] | None = None) -> list[Pat
     planned, source = [], {}  # every run first: a clash stops the command before it writes anything
     for name in names or sorted(found):
         sha = found[name]
-        params = yaml.safe_load(git("show", f"{sha}:params.yaml"))
+        # DVC's own YAML reader, so that values compare as DVC wrote them (1e-06 is a float in its YAML 1.2)
+        params = parse_yaml(git("show", f"{sha}:params.yaml"), "params.yaml")
+        lock = parse_yaml(git("show", f"{sha}:dvc.lock"), "dvc.lock")
         seed = params["agent"]["seed"]
         for dataset in params["agent"]["datasets"]:
             for reward in ("sparse", *PAYING):
                 if not tracked_files(sha, DatasetPaths(dataset).agent_reports(reward)):
+                    continue
+                stale = [s for s in stage_names(dataset, reward) if not ran_with(lock, params, s)]
+                if stale:
+                    print(f"{name}: {dataset} {reward} left out: {', '.join(stale)} not run with its params")
                     continue
                 key = (dataset, reward, seed)
                 if key in source:
