@@ -22,7 +22,7 @@ from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Panel, Reference, Series, line_panels
-from stages.runs import curve_over_seeds, read_runs, read_tsv, summarise
+from stages.runs import curve_over_seeds, heldout_by_length, read_runs, read_tsv, summarise
 
 #: Each reward's label and colour: the baseline, then each encoder that pays (encoders/kinds.py).
 REWARDS = {"sparse": ("RL (sparse)", GREEN)} | {
@@ -476,6 +476,13 @@ def unseen_mazes(root: Path, out: Path) -> str:
             line_panels(out / f"{name}_heldout.png", f"{name}: held-out mazes solved during training", panels,
                         "timesteps")  # fmt: skip
             parts.append(f"![{name}: held-out mazes solved against timesteps](report/{name}_heldout.png)")
+        for dataset, by_key in heldout_by_length(experiment).items():
+            quartiles = next(iter(by_key.values()))
+            heads = [f"{lo}–{hi} actions ({n})" for lo, hi, _, n in quartiles]
+            body = [[*key, *(f"{s:.3g}" for _, _, s, _ in q)] for key, q in by_key.items()]
+            parts.append(f"{dataset}: held-out mazes solved (most likely actions, mean over seeds) by quartile "
+                         "of the expert's length (its actions; mazes in each):\n\n"
+                         + table(["dataset", "reward", "variant", *heads], body))  # fmt: skip
         rows = [r for r in read_runs(path) if r.get("heldout_solved") is not None]
         for dataset in sorted({r["dataset"] for r in rows}):  # each grid's best run, so that 16×16 shows too
             best = max((r for r in rows if r["dataset"] == dataset),  # ties: the fewest steps, then the first seed

@@ -16,6 +16,7 @@ from stages.runs import (
     collect,
     comparison_png,
     curve_over_seeds,
+    heldout_by_length,
     read_runs,
     read_tsv,
     redraw_agent_curves,
@@ -116,6 +117,7 @@ def test_the_report_draws_each_unseen_mazes_experiment_over_its_seeds(experiment
     out.mkdir(parents=True)
     text = unseen_mazes(tmp_path, out)
     assert (out / "unseen_mazes_tiny_heldout.png").exists() and "held-out solved" in text
+    assert "by quartile of the expert's length" in text  # the per-length table
     metrics = exp / "tiny/tdc/seed0/eval/metrics.json"
     solved = json.loads(metrics.read_text())["heldout"]["deterministic"]["solved_fraction"]
     assert ("agent.gif" in text) == (solved > 0)  # a best run that solves no held-out maze is not shown
@@ -127,6 +129,27 @@ def test_the_report_draws_each_unseen_mazes_experiment_over_its_seeds(experiment
     assert "(experiments/unseen_mazes_tiny/tiny/tdc/seed0/eval/agent.gif)" in text  # the best (evaluated) run
     assert "The best tiny run (tdc default, seed 0: 50.0 % of held-out mazes)" in text  # one line per grid
     assert unseen_mazes(tmp_path / "elsewhere", out).startswith("_Not run")
+
+
+def test_held_out_mazes_solved_by_the_experts_length_are_the_mean_over_seeds(experiment, tmp_path):
+    exp = tmp_path / "exp"
+    shutil.copytree(experiment, exp)
+    first = json.loads((exp / "tiny/tdc/seed0/eval/metrics.json").read_text())
+    quartiles = first["heldout_by_length"]["by_quartile"]
+    assert sum(q["mazes"] for q in quartiles) == 3 and len(quartiles) == 3  # 3 held-out mazes, one a group
+    other = json.loads(json.dumps(first))
+    for q in other["heldout_by_length"]["by_quartile"]:
+        q["solved"] = q["mazes"] - q["solved"]  # seed 1 solves exactly the mazes seed 0 does not
+    (exp / "tiny/tdc/seed1/eval").mkdir()
+    (exp / "tiny/tdc/seed1/eval/metrics.json").write_text(json.dumps(other))
+    ((key, rows),) = heldout_by_length(exp)["tiny"].items()
+    assert key == ("tiny", "tdc", "default")
+    assert [(lo, hi, n) for lo, hi, _, n in rows] == [(*q["expert_actions"], q["mazes"]) for q in quartiles]
+    assert [s for _, _, s, _ in rows] == [q["mazes"] / 2 for q in quartiles]
+    other["heldout_by_length"]["by_quartile"][0]["expert_actions"][1] += 1  # another maze set
+    (exp / "tiny/tdc/seed1/eval/metrics.json").write_text(json.dumps(other))
+    with pytest.raises(BadFileError, match="evaluated on different held-out mazes"):
+        heldout_by_length(exp)
 
 
 def test_an_agent_runs_curves_redrawn_from_its_tsv_are_the_stages_own_bytes(experiment, tmp_path):
