@@ -220,7 +220,7 @@ def run_evaluate(
     t0 = time.perf_counter()
     torch.set_num_threads(1)  # batches of a few hundred observations: one thread is as fast
     model = load_agent(model_path, dataset, reward, checkpoint_every)
-    task = trained_task(task, model.maze_run)  # what the policy sees and does, as it was trained
+    task = trained_task(task, model.maze_run)  # what the policy sees and does, and its rule, as it was trained
     conditions, seen = build_conditions(dataset, reward, checkpoint_every, task, pairs, params, demos_dir, encoder_path)
     episodes = evaluate_agent(conditions, lambda c: ppo_policy(model, c), progress)
     play_seconds = time.perf_counter() - t0

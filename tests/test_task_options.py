@@ -197,6 +197,23 @@ def test_the_policy_sees_its_previous_action_when_asked(tiny8, tmp_path):
         assert not torch.allclose(features, extract({**obs_t, "action": obs_t["action"].roll(1, 1)}))
 
 
+def test_a_model_is_evaluated_under_the_reward_rule_it_was_trained_with(tiny8, tmp_path):
+    from stages.agent.model_file import AgentModelError, read_run_record, run_record, trained_task
+
+    ds, demos, encoder = tiny8
+    task = TaskParams(window=2, embedding_norm="unit", time_limit=10, start="random")
+    run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep",
+              pairs=PAIRS)  # fmt: skip
+    run = read_run_record(tmp_path / "model.zip")
+    assert run["task"] == {"window": 2, "embedding_norm": "unit", "time_limit": 10}  # the rule; not where it starts
+    played = trained_task(TaskParams(window=5, tau=3.0), run)  # params.yaml says otherwise: the model's rule wins
+    assert (played.window, played.embedding_norm, played.time_limit, played.tau) == (2, "unit", 10, 3.0)
+    assert "task" not in run_record("tiny8", 8, "tdc", 4, TINY, False, 8, TaskParams())  # the paper's: as before
+    for bad in ({"window": 0}, {"start": "random"}, ["window"]):
+        with pytest.raises(AgentModelError, match="task record"):
+            trained_task(TaskParams(), {**run, "task": bad})
+
+
 def test_the_agent_logs_its_held_out_share(tiny8, tmp_path):
     ds, demos, encoder = tiny8
     check = HeldoutCheck(ds, "tdc", 4, TaskParams(time_limit=5), PAIRS, demos, encoder, 2)

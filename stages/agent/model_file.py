@@ -67,6 +67,9 @@ def schedules(params: AgentParams) -> dict:
     return {"learning_rate": lr, "lr_schedule": FloatSchedule(lr), "clip_range": FloatSchedule(params.clip_range)}
 
 
+#: The task's reward rule, recorded where not the default (`run_record`) so that a model is evaluated under
+#: the rule it was trained with, whatever params.yaml the evaluate stage reads.
+RULE = ("tau", "tau_fraction", "embedding_norm", "window", "shaping", "goal_checkpoints", "time_limit", "goal_reward")
 #: What `maze_run` holds (`run_record`), and what a file must have to be read back.
 RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf16", "goal_dim", "learning_rate",
             "clip_range")  # fmt: skip
@@ -77,11 +80,12 @@ def run_record(
     task: TaskParams,
 ):  # fmt: skip
     """What `maze_run` holds: plain JSON, enough to rebuild every pickled entry of the model file, with
-    what of `task` the policy sees and does (`observe_state`, `observe_action`, `goal_frame`, `actions`);
-    files from before an option lack its key, meaning no (all), and all but `observe_state` (and the
-    policy's `view`) are written only when not so, so that a model of the paper's task has the same bytes
-    as before the options."""
+    what of `task` the policy sees and does (`observe_state`, `observe_action`, `goal_frame`, `actions`)
+    and, under `task`, the rule's options that are not the defaults (`RULE`). Files from before an option
+    lack its key, meaning no (all); all but `observe_state` (and the policy's `view`) are written only when
+    not so, so that a model of the paper's task has the same bytes as before the options."""
     policy = params.policy.model_dump(exclude={"view"} if params.policy.view == "grid" else None)
+    rule = {k: getattr(task, k) for k in RULE if getattr(task, k) != TaskParams.model_fields[k].default}
     return {
         "dataset": dataset, "grid_size": grid_size, "reward": reward, "checkpoint_every": every,
         "policy": policy, "bf16": bf16, "goal_dim": goal_dim,
@@ -89,19 +93,28 @@ def run_record(
         **({"observe_action": True} if task.observe_action else {}),
         **({"goal_frame": True} if task.goal_frame else {}),
         **({"actions": task.actions} if task.actions != "all" else {}),
+        **({"task": rule} if rule else {}),
     }  # fmt: skip
 
 
 def trained_task(task: TaskParams, run: dict) -> TaskParams:
-    """`task` with what the model's policy sees and does as it was trained (its run record's options)."""
-    return task.model_copy(
-        update={
-            "observe_state": bool(run.get("observe_state")),
-            "observe_action": bool(run.get("observe_action")),
-            "goal_frame": bool(run.get("goal_frame")),
-            "actions": run.get("actions", "all"),
-        }
-    )
+    """`task` with what the model's policy sees and does as it was trained, and the reward rule it was
+    trained under where its file records one (a file without `task`: the paper's rule, or one written
+    before the record, takes `task`'s); AgentModelError on a record that is not a valid task."""
+    rule = run.get("task", {})
+    if not isinstance(rule, dict) or set(rule) - set(RULE):
+        raise AgentModelError(f"the model's task record {rule!r}: a dict of {list(RULE)} only")
+    update = {
+        "observe_state": bool(run.get("observe_state")),
+        "observe_action": bool(run.get("observe_action")),
+        "goal_frame": bool(run.get("goal_frame")),
+        "actions": run.get("actions", "all"),
+        **rule,
+    }
+    try:
+        return TaskParams.model_validate({**task.model_dump(), **update})
+    except ValueError as e:  # pydantic's ValidationError is one
+        raise AgentModelError(f"the model's task record is not a valid task: {' '.join(str(e).split())}") from None
 
 
 def rebuilt_objects(run: dict) -> dict:
