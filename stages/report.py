@@ -467,7 +467,7 @@ def unseen_mazes(root: Path, out: Path) -> str:
             lines = [
                 Series([(t, m) for t, m, _, _ in curves[label][key]], PALETTE[keys.index(key) % len(PALETTE)],
                        band=[(t, lo, hi) for t, _, lo, hi in curves[label][key]],
-                       label=f"{key[0]} {key[2]}" if last[key] == label else "")
+                       label=f"{key[0]} {key[1]} {key[2]}" if last[key] == label else "")
                 for key in keys if key in curves[label]
             ]  # fmt: skip
             if lines:
