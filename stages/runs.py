@@ -166,7 +166,8 @@ def curve_over_seeds(
 def heldout_by_length(experiment: Path) -> dict[str, dict[tuple, list[tuple[int, int, float, int]]]]:
     """dataset → (dataset, reward, variant) → [(fewest, most expert actions, mean solved, mazes)] per quartile
     of the held-out mazes by the expert's length (the evaluate stage's `heldout_by_length`, deterministic),
-    the mean over the variant's evaluated runs; every run of a dataset plays the same test-split mazes."""
+    the mean over the variant's evaluated runs; every run of a dataset must have played the same test-split
+    mazes (BadFileError if not: one table heads them)."""
     groups: dict[tuple, list[list[dict]]] = {}
     for p in sorted(Path(experiment).rglob("run.json")):
         evaluated = p.parent / "eval/metrics.json"
@@ -175,10 +176,12 @@ def heldout_by_length(experiment: Path) -> dict[str, dict[tuple, list[tuple[int,
             run = _read(p)
             groups.setdefault((run["dataset"], run["reward"], run["variant"]), []).append(quartiles)
     out: dict[str, dict] = {}
+    first: dict[str, list] = {}  # each dataset's quartiles, as its first run has them
     for key, runs in sorted(groups.items()):
-        bounds = [(q["expert_actions"][0], q["expert_actions"][1], q["mazes"]) for q in runs[0]]
-        if any([(q["expert_actions"][0], q["expert_actions"][1], q["mazes"]) for q in r] != bounds for r in runs):
-            raise BadFileError(f"{experiment}: {' '.join(key)} runs were evaluated on different held-out mazes")
+        for r in runs:
+            bounds = first.setdefault(key[0], [(q["expert_actions"][0], q["expert_actions"][1], q["mazes"]) for q in r])
+            if [(q["expert_actions"][0], q["expert_actions"][1], q["mazes"]) for q in r] != bounds:
+                raise BadFileError(f"{experiment}: {key[0]} runs were evaluated on different held-out mazes")
         solved = [statistics.mean(r[i]["solved"] for r in runs) for i in range(len(bounds))]
         out.setdefault(key[0], {})[key] = [(lo, hi, s, n) for (lo, hi, n), s in zip(bounds, solved)]
     return out
