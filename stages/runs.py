@@ -179,9 +179,10 @@ def heldout_by_length(experiment: Path) -> dict[str, dict[tuple, list[tuple[int,
     first: dict[str, list] = {}  # each dataset's quartiles, as its first run has them
     for key, runs in sorted(groups.items()):
         for r in runs:
-            bounds = first.setdefault(key[0], [(q["expert_actions"][0], q["expert_actions"][1], q["mazes"]) for q in r])
-            if [(q["expert_actions"][0], q["expert_actions"][1], q["mazes"]) for q in r] != bounds:
+            own = [(*q["expert_actions"], q["mazes"]) for q in r]
+            if first.setdefault(key[0], own) != own:
                 raise BadFileError(f"{experiment}: {key[0]} runs were evaluated on different held-out mazes")
+        bounds = first[key[0]]
         solved = [statistics.mean(r[i]["solved"] for r in runs) for i in range(len(bounds))]
         out.setdefault(key[0], {})[key] = [(lo, hi, s, n) for (lo, hi, n), s in zip(bounds, solved)]
     return out

@@ -196,7 +196,7 @@ class MazeSequenceEnv(VectorEnv):
         self._potential = np.zeros(n)  # shaping's Φ of each env's current state
         self._last_action = np.full(n, -1, np.int64)  # the policy's, −1 on a maze's first step (observe_action)
         # What the step reads of `task` beyond the kernels' rule (plain attributes: a step is ~16 µs).
-        self._shaping, self._goal_frame = task.shaping, task.goal_frame
+        self._shaping, self._goal_frame, self._observe_action = task.shaping, task.goal_frame, task.observe_action
         self._uses_state = self._embedding and (task.observe_state or task.shaping > 0)
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
@@ -358,7 +358,7 @@ class MazeSequenceEnv(VectorEnv):
                 if self.task.observe_state:
                     obs["state"] = phi
         self._last_action[envs] = -1
-        if self.task.observe_action:
+        if self._observe_action:
             obs["action"] = self._action_one_hot()
         return obs, self._infos()
 
@@ -411,7 +411,7 @@ class MazeSequenceEnv(VectorEnv):
                 obs["state"] = phi
         if self._goal_frame:
             obs["goal_frame"] = self.checkpoint_frames[self.pointer]
-        if self.task.observe_action:  # none on a maze's first step: after a goal, or a restart
+        if self._observe_action:  # none on a maze's first step: after a goal, or a restart
             self._last_action[:] = np.where(counts[INFO_MAZE_STEPS] > 0, chosen, -1)
             obs["action"] = self._action_one_hot()
         infos = self._infos(counts, scores, endings)
