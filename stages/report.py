@@ -38,6 +38,8 @@ PAPER_BUDGET_RUNS = {
     "paper_budget": "the encoders and policy network of their day (the TDC at a constant 1e-4, the plain-ELBO VAE)",
     "paper_budget_today": "today's default encoders and policy network",
 }
+#: Committed grids over seeds (folders of EXPERIMENTS, a run folder each with its run.json), by budget.
+SEED_GRIDS = {"default": "default_seeds", "paper": "paper_budget_seeds"}
 
 
 def load(path: Path) -> dict | None:
@@ -199,15 +201,15 @@ def paper_value(said: str | None) -> float | None:
     return float(said[1:]) if said and said.startswith("~") and said[1:].isdigit() else None
 
 
-def agent_figure(path: Path, title: str, runs: dict[str, tuple], column: str, label: str, paper: dict) -> bool:
-    """One of Figures 8-11: each reward's curve of `column`, the paper's values (`paper`: reward →
-    what it says) as dashed lines."""
+def agent_figure(path: Path, title: str, curves: dict[str, list[tuple]], label: str, paper: dict) -> bool:
+    """One of Figures 8-11: each reward's curve, (timesteps, value) points of one run or (timesteps, mean,
+    low, high) over seeds (their range shaded), the paper's values (`paper`: reward → what it says) dashed."""
     lines = [
-        Series([(r["timesteps"], r[column]) for r in curves if r[column] is not None], color, label=name)
+        Series([p[:2] for p in points], color, band=[(p[0], *p[2:]) for p in points if len(p) == 4], label=name)
         for reward, (name, color) in REWARDS.items()
-        if (curves := runs[reward][1])
+        if (points := curves.get(reward))
     ]
-    lines = [s for s in lines if s.points and max(y for _, y in s.points) >= 0]  # −1: none (sparse: no checkpoint)
+    lines = [s for s in lines if max(y for _, y in s.points) >= 0]  # −1: none (sparse: no checkpoint)
     if not lines:
         return False  # nothing to draw: no run has the figure (e.g. no maze solved)
     references = tuple(
@@ -245,20 +247,49 @@ def agent_datasets(params: Params, grids=(8, 16)) -> list[str]:
 
 def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) -> str:
     """Figures 8, 9, 11 (and 10 for checkpoints every 8) and the table, for one set of runs (`agent_runs`)."""
-    parts = [agent_table(params, runs, every)]
-    for ds_name, by_reward in runs.items():
+
+    def curves_of(ds_name: str, column: str) -> dict[str, list[tuple]]:
+        return {r: [(row["timesteps"], row[column]) for row in curves if row[column] is not None]
+                for r, (_, curves) in runs[ds_name].items() if curves}  # fmt: skip
+
+    figures = agent_figures(params, out, list(runs), curves_of, every, tag)
+    return "\n\n".join(filter(None, [agent_table(params, runs, every), figures]))
+
+
+def seeds_section(params: Params, root: Path, out: Path, name: str) -> str:
+    """Figures 8, 9 and 11 of the committed seed grid `reports/experiments/<name>/` (checkpoints every 4):
+    each reward's mean over its seeds, their range shaded; "" when it is not committed."""
+    experiment = root / EXPERIMENTS / name
+    if not experiment.is_dir():
+        return ""
+    by_column = {c: curve_over_seeds(experiment, c) for c in ("mean_steps_per_maze", "max_checkpoint")}
+
+    def curves_of(ds_name: str, column: str) -> dict[str, list[tuple]]:
+        return {key[1]: points for key, points in by_column[column].items() if key[0] == ds_name}
+
+    figures = agent_figures(params, out, agent_datasets(params), curves_of, 4, name)
+    return (f"Over seeds, `{experiment.relative_to(root)}` (the mean, the range over seeds shaded; its runs table "
+            "is under Experiments below, its README says how the runs were made):\n\n" + figures)  # fmt: skip
+
+
+def agent_figures(params: Params, out: Path, datasets: list[str], curves_of, every: int, tag: str) -> str:
+    """Figures 8, 9, 11 (10 for checkpoints every 8) of each dataset; `curves_of(dataset, column)` → reward →
+    its curve (`agent_figure`)."""
+    parts = []
+    for ds_name in datasets:
         size = params.datasets[ds_name].grid_size
         figure = {8: "8", 16: "9" if every == 4 else "10"}[size]
         name = f"{tag}_{ds_name}"
         title = f"{ds_name}, checkpoints every {every}"
         paper = {r: AGENTS.get((size, every, r), {}) for r in REWARDS}
         steps = {r: p.get("mean_steps_per_maze") for r, p in paper.items()}
-        if agent_figure(out / f"{name}_steps.png", f"Figure {figure}: {title}", by_reward, "mean_steps_per_maze",
-                        "mean steps per solved maze", steps):  # fmt: skip
+        if agent_figure(out / f"{name}_steps.png", f"Figure {figure}: {title}",
+                        curves_of(ds_name, "mean_steps_per_maze"), "mean steps per solved maze", steps):  # fmt: skip
             parts.append(f"![Figure {figure}, {title}](report/{name}_steps.png)")
         checkpoints = {r: p.get("max_checkpoint") for r, p in paper.items()}
-        if every == 4 and agent_figure(out / f"{name}_checkpoint.png", f"Figure 11: {title}", by_reward,
-                                       "max_checkpoint", "max checkpoint crossed", checkpoints):  # fmt: skip
+        if every == 4 and agent_figure(out / f"{name}_checkpoint.png", f"Figure 11: {title}",
+                                       curves_of(ds_name, "max_checkpoint"), "max checkpoint crossed",
+                                       checkpoints):  # fmt: skip
             parts.append(f"![Figure 11, {title}](report/{name}_checkpoint.png)")
     return "\n\n".join(parts)
 
@@ -511,6 +542,7 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
     datasets = agent_datasets(params)
     runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
     default = agents_section(params, fig_dir, runs, params.checkpoint_every, "agents")
+    default = "\n\n".join(filter(None, [default, seeds_section(params, root, fig_dir, SEED_GRIDS["default"])]))
     budget_text, budget_summaries = [], {}
     for folder, made in PAPER_BUDGET_RUNS.items():
         where = root / EXPERIMENTS / folder
@@ -520,6 +552,7 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         budget_text.append(f"Committed runs in `{where.relative_to(root)}`, made with {made} (its README says "
                            "how).\n\n" + agents_section(params, fig_dir, budget, 4, folder))  # fmt: skip
         budget_summaries[f"paper's budget, {made}"] = agent_summary(budget)
+    budget_text += filter(None, [seeds_section(params, root, fig_dir, SEED_GRIDS["paper"])])
     a = params.agent
     summary = {"tdc_test_accuracy": t1, "rho_emb": t2, "agents": agent_summary(runs), "heldout_solved": heldout}
     sections = [

@@ -10,7 +10,7 @@ from stages.agent.train import agent_metrics, write_curves
 from stages.atomic import write_json
 from stages.paper import TABLE1
 from stages.params import load_params
-from stages.report import FIGURE10, run_report
+from stages.report import EXPERIMENTS, FIGURE10, SEED_GRIDS, run_report
 
 
 def test_with_nothing_built_every_section_says_so_and_prints_the_papers_numbers(tmp_path):
@@ -43,6 +43,28 @@ def test_figure_10_comes_from_the_experiments_committed_curves(tmp_path):
     assert "From experiment `exp-test`" in text and "Not run yet" not in text
     assert "| maze16_10k | TDC (ours) | 10,240 | 48 | 40 | ~40 | 6 (best 6) |" in text
     assert (tmp_path / "reports/report/figure10_maze16_10k_steps.png").stat().st_size > 0
+
+
+def test_the_paper_budget_figures_are_drawn_over_the_committed_seeds(tmp_path):
+    params = load_params("params.yaml")
+    grid = tmp_path / EXPERIMENTS / SEED_GRIDS["paper"]
+    for reward in ("tdc", "vae"):
+        for seed in (0, 1):  # run folders as stages.collect writes them: run.json, the agent stage's curves
+            rows = [{"timesteps": 2048 * (i + 1), "episodes": 4 * i, "mean_steps_per_maze": 90.0 - 10 * i - seed,
+                     "max_checkpoint": i + seed, "mazes_solved": 0.5 * i, "episode_return": float(i),
+                     "steps_per_second": 1000.0} for i in range(5)]  # fmt: skip
+            run = grid / "maze16_10k" / reward / f"paper_seed{seed}"
+            (run / "agent").mkdir(parents=True)
+            write_curves(run / "agent/curves.tsv", rows)
+            write_json(run / "run.json", {"dataset": "maze16_10k", "reward": reward, "variant": "paper", "seed": seed})
+    run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    budget = text[text.index("## Agents at the paper's budget"):text.index("## Evaluation")]
+    assert f"Over seeds, `{EXPERIMENTS / SEED_GRIDS['paper']}`" in budget
+    for figure in ("steps", "checkpoint"):
+        assert f"(report/paper_budget_seeds_maze16_10k_{figure}.png)" in budget
+        assert (tmp_path / f"reports/report/paper_budget_seeds_maze16_10k_{figure}.png").stat().st_size > 0
+        assert not (tmp_path / f"reports/report/paper_budget_seeds_maze8_10k_{figure}.png").exists()  # no runs
 
 
 def test_table_2_gives_each_pair_set_as_is_and_centred_and_names_the_nearest_to_the_papers(tmp_path):
