@@ -48,6 +48,9 @@ def test_figure_10_comes_from_the_experiments_committed_curves(tmp_path):
 def test_the_paper_budget_figures_are_drawn_over_the_committed_seeds(tmp_path):
     params = load_params("params.yaml")
     grid = tmp_path / EXPERIMENTS / SEED_GRIDS["paper"]
+    grid.mkdir(parents=True)
+    run_report(params, tmp_path)
+    assert "Over seeds" not in (tmp_path / "reports/report.md").read_text()  # a grid with no run yet: nothing
     for reward in ("tdc", "vae"):
         for seed in (0, 1):  # run folders as stages.collect writes them: run.json, the agent stage's curves
             rows = [{"timesteps": 2048 * (i + 1), "episodes": 4 * i, "mean_steps_per_maze": 90.0 - 10 * i - seed,
