@@ -543,8 +543,8 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
     eval_text, heldout = evaluation(params, root)
     datasets = agent_datasets(params)
     runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
-    default = agents_section(params, fig_dir, runs, params.checkpoint_every, "agents")
-    default = "\n\n".join(filter(None, [default, seeds_section(params, root, fig_dir, SEED_GRIDS["default"])]))
+    default = "\n\n".join(filter(None, [agents_section(params, fig_dir, runs, params.checkpoint_every, "agents"),
+                                         seeds_section(params, root, fig_dir, SEED_GRIDS["default"])]))
     budget_text, budget_summaries = [], {}
     for folder, made in PAPER_BUDGET_RUNS.items():
         where = root / EXPERIMENTS / folder
@@ -554,7 +554,8 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         budget_text.append(f"Committed runs in `{where.relative_to(root)}`, made with {made} (its README says "
                            "how).\n\n" + agents_section(params, fig_dir, budget, 4, folder))  # fmt: skip
         budget_summaries[f"paper's budget, {made}"] = agent_summary(budget)
-    budget_text += filter(None, [seeds_section(params, root, fig_dir, SEED_GRIDS["paper"])])
+    if seeds := seeds_section(params, root, fig_dir, SEED_GRIDS["paper"]):
+        budget_text.append(seeds)
     a = params.agent
     summary = {"tdc_test_accuracy": t1, "rho_emb": t2, "agents": agent_summary(runs), "heldout_solved": heldout}
     sections = [
