@@ -459,6 +459,7 @@ def runs_table(path: Path) -> str:
     columns = {
         "best max checkpoint": "max_checkpoint_best", "final max checkpoint": "max_checkpoint_final",
         "max checkpoint from maze 0 (evaluated)": "train_max_checkpoint",
+        "the same, sampled": "train_max_checkpoint_sampled",
         "steps per solved maze (final)": "steps_per_maze_final", "expert": "expert_steps_per_maze",
         "train mazes solved": "train_mazes_solved", "held-out solved": "heldout_solved",
         "held-out solved, sampled": "heldout_solved_sampled", "held-out steps / expert's": "heldout_steps_ratio",

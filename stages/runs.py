@@ -26,7 +26,7 @@ COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
     "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
     "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5", "heldout_steps_ratio",
-    "train_max_checkpoint",
+    "train_max_checkpoint", "train_max_checkpoint_sampled",
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
@@ -70,15 +70,21 @@ def from_maze_0(agent: dict) -> bool:
     return agent.get("task", {}).get("start", "first") == "first"
 
 
+def agent_folder(run_folder: Path) -> Path:
+    """Where a run folder keeps its agent's metrics.json and curves.tsv: `agent/`, or the folder itself in
+    the flat layout of the experiments from before run folders."""
+    if not (run_folder / "agent/metrics.json").exists() and (run_folder / "metrics.json").exists():
+        return run_folder
+    return run_folder / "agent"
+
+
 def run_row(folder: Path) -> dict:
     """One run folder's row (None where its figure does not exist, e.g. before evaluation)."""
     run = _read(folder / "run.json")
     missing = [k for k in KEYS if k not in run]
     if missing:
         raise BadFileError(f"{folder / 'run.json'}: lacks {missing}")
-    agent_metrics = folder / "agent/metrics.json"
-    if not agent_metrics.exists() and (folder / "metrics.json").exists():
-        agent_metrics = folder / "metrics.json"  # the flat layout of the experiments before run folders
+    agent_metrics = agent_folder(folder) / "metrics.json"
     if not agent_metrics.exists():
         raise MissingFileError(f"{folder / 'agent/metrics.json'}: no agent metrics in this run folder")
     agent = _read(agent_metrics)
@@ -101,6 +107,8 @@ def run_row(folder: Path) -> dict:
         encoder_md5=run.get("encoder_md5"),
         heldout_steps_ratio=ev["heldout"]["deterministic"]["steps_ratio_to_expert"] if ev else None,
         train_max_checkpoint=ev["train"]["deterministic"]["max_checkpoint"] if ev else None,
+        # the mean over the sampled plays: the argmax can loop where the sampled policy walks on
+        train_max_checkpoint_sampled=(ev["train"]["sampled"]["max_checkpoint"] or {}).get("mean") if ev else None,
     )
     return row
 
@@ -150,9 +158,10 @@ def curve_over_seeds(
     one of them logged it."""
     by_variant: dict[tuple, list[dict[int, float]]] = {}
     for p in sorted(Path(experiment).rglob("run.json")):
-        if keep is not None and not keep(_read(p.parent / "agent/metrics.json")):
+        agent = agent_folder(p.parent)
+        if keep is not None and not keep(_read(agent / "metrics.json")):
             continue
-        run, curves = _read(p), read_tsv(p.parent / "agent/curves.tsv") or []
+        run, curves = _read(p), read_tsv(agent / "curves.tsv") or []
         points = {r["timesteps"]: float(r[column]) for r in curves if r.get(column) is not None}
         by_variant.setdefault((run["dataset"], run["reward"], run["variant"]), []).append(points)
     out = {}
@@ -228,8 +237,9 @@ def comparison_png(experiment: Path, path: Path) -> Figure:
     figure = line_panels(path, f"{name}: each variant, mean and range over its seeds", panels, "timesteps")
     per_second = []
     for i, (run, folder) in enumerate(runs):
-        curves = read_tsv(folder / "agent/curves.tsv") or []
-        if from_maze_0(_read(folder / "agent/metrics.json")):
+        agent = agent_folder(folder)
+        curves = read_tsv(agent / "curves.tsv") or []
+        if from_maze_0(_read(agent / "metrics.json")):
             points = [(t, r["max_checkpoint"]) for r, t in zip(curves, wall_seconds(curves))]
             per_second.append(Series(points, PALETTE[i % len(PALETTE)], label=f"{run['variant']} {run['seed']}"))
     if per_second:

@@ -58,6 +58,7 @@ def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
     assert first["timesteps"] == 128 and first["max_checkpoint_best"] == agent["best"]["max_checkpoint"]
     assert first["heldout_solved"] == ev["heldout"]["deterministic"]["solved_fraction"]
     assert first["train_mazes_solved"] == ev["train"]["deterministic"]["mazes_solved"]
+    assert first["train_max_checkpoint_sampled"] == ev["train"]["sampled"]["max_checkpoint"]["mean"]
     assert len(first["model_md5"]) == 32 and first["encoder_md5"] == "e" * 32
     assert second["heldout_solved"] is None  # not evaluated: an empty cell, not a zero
     mean, std, n = summarise(rows, "max_checkpoint_best")[("tiny", "tdc", "default")]
@@ -67,7 +68,7 @@ def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
     assert summarise(rows, "heldout_solved")[("tiny", "tdc", "default")][2] == 1
 
 
-def test_a_run_in_the_older_flat_layout_gives_the_same_row(experiment, tmp_path):
+def test_a_run_in_the_older_flat_layout_gives_the_same_row_and_curves(experiment, tmp_path):
     """The experiments from before run folders keep the agent's metrics beside run.json, not in agent/."""
     flat = tmp_path / "flat/tiny/tdc/seed0"
     shutil.copytree(experiment / "tiny/tdc/seed0", flat)
@@ -76,6 +77,10 @@ def test_a_run_in_the_older_flat_layout_gives_the_same_row(experiment, tmp_path)
     (flat / "agent").rmdir()
     (row,) = collect(tmp_path / "flat")
     assert row == next(r for r in collect(experiment) if r["seed"] == 0)
+    shutil.copytree(experiment / "tiny/tdc/seed0", tmp_path / "seed0/tiny/tdc/seed0")  # the same run, agent/
+    flat_curves = curve_over_seeds(tmp_path / "flat", "max_checkpoint")
+    assert flat_curves and flat_curves == curve_over_seeds(tmp_path / "seed0", "max_checkpoint")
+    comparison_png(tmp_path / "flat", tmp_path / "comparison.png")  # reads the curves where they are
 
 
 def test_bad_run_folders_name_the_file(experiment, tmp_path):
