@@ -519,8 +519,10 @@ def unseen_mazes(root: Path, out: Path) -> str:
                          + table(["dataset", "reward", "variant", *heads], body))  # fmt: skip
         rows = [r for r in read_runs(path) if r.get("heldout_solved") is not None]
         for dataset in sorted({r["dataset"] for r in rows}):  # each grid's best run, so that 16×16 shows too
-            best = max((r for r in rows if r["dataset"] == dataset),  # ties: the fewest steps, then the first seed
-                       key=lambda r: (r["heldout_solved"], -(r.get("heldout_steps_ratio") or float("inf")), -r["seed"]))
+            best = max(
+                (r for r in rows if r["dataset"] == dataset),  # ties: the fewest steps, then the first seed
+                key=lambda r: (r["heldout_solved"], -(r.get("heldout_steps_ratio") or float("inf")), -r["seed"]),
+            )
             folders = [p.parent for p in sorted(experiment.rglob("run.json"))
                        if all(load(p).get(k) == best[k] for k in ("dataset", "reward", "variant", "seed"))]  # fmt: skip
             gif = folders[0] / "eval/agent.gif" if folders else None
@@ -545,7 +547,7 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
     datasets = agent_datasets(params)
     runs = agent_runs(lambda ds, r: DatasetPaths(ds, root).agent_reports(r), datasets)
     default = "\n\n".join(filter(None, [agents_section(params, fig_dir, runs, params.checkpoint_every, "agents"),
-                                         seeds_section(params, root, fig_dir, SEED_GRIDS["default"])]))
+                                         seeds_section(params, root, fig_dir, SEED_GRIDS["default"])]))  # fmt: skip
     budget_text, budget_summaries = [], {}
     for folder, made in PAPER_BUDGET_RUNS.items():
         where = root / EXPERIMENTS / folder

@@ -62,7 +62,7 @@ def test_the_paper_budget_figures_are_drawn_over_the_committed_seeds(tmp_path):
             write_json(run / "run.json", {"dataset": "maze16_10k", "reward": reward, "variant": "paper", "seed": seed})
     run_report(params, tmp_path)
     text = (tmp_path / "reports/report.md").read_text()
-    budget = text[text.index("## Agents at the paper's budget"):text.index("## Evaluation")]
+    budget = text[text.index("## Agents at the paper's budget") : text.index("## Evaluation")]
     assert f"Over seeds, `{EXPERIMENTS / SEED_GRIDS['paper']}`" in budget
     for figure in ("steps", "checkpoint"):
         assert f"(report/paper_budget_seeds_maze16_10k_{figure}.png)" in budget
