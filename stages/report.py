@@ -260,15 +260,13 @@ def seeds_section(params: Params, root: Path, out: Path, name: str) -> str:
     """Figures 8, 9 and 11 of the committed seed grid `reports/experiments/<name>/` (checkpoints every 4):
     each reward's mean over its seeds, their range shaded; "" when it holds nothing to draw."""
     experiment = root / EXPERIMENTS / name
-    if not experiment.is_dir():
-        return ""
     by_column = {c: curve_over_seeds(experiment, c) for c in ("mean_steps_per_maze", "max_checkpoint")}
 
     def curves_of(ds_name: str, column: str) -> dict[str, list[tuple]]:
         return {key[1]: points for key, points in by_column[column].items() if key[0] == ds_name}
 
     figures = agent_figures(params, out, agent_datasets(params), curves_of, 4, name)
-    if not figures:  # no run of the grid has a curve to draw yet
+    if not figures:  # the grid is not committed, or none of its runs has a curve yet
         return ""
     return (f"Over seeds, `{experiment.relative_to(root)}` (the mean, the range over seeds shaded; its runs table "
             "is under Experiments below, its README says how the runs were made):\n\n" + figures)  # fmt: skip

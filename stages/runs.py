@@ -86,7 +86,7 @@ def run_row(folder: Path) -> dict:
         raise BadFileError(f"{folder / 'run.json'}: lacks {missing}")
     agent_metrics = agent_folder(folder) / "metrics.json"
     if not agent_metrics.exists():
-        raise MissingFileError(f"{folder / 'agent/metrics.json'}: no agent metrics in this run folder")
+        raise MissingFileError(f"{agent_metrics}: no agent metrics in this run folder")
     agent = _read(agent_metrics)
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
     model = folder / "model.zip"
