@@ -97,8 +97,12 @@ def run_probe(dataset: str, reward: str, folder: Path, overrides: list[str], par
         tmp.write_text(text)
     paths = DatasetPaths(dataset)
     encoder = None if reward == "sparse" else Path(encoder or paths.encoder(reward))
-    model = folder / "model.zip"
-    if not (same and model.exists() and (folder / "agent/metrics.json").exists()):
+    md5 = hashlib.md5(encoder.read_bytes()).hexdigest() if encoder and encoder.exists() else None
+    model, run_json = folder / "model.zip", folder / "run.json"
+    trained = same and model.exists() and (folder / "agent/metrics.json").exists()
+    if trained and run_json.exists():  # finished with the same params: with the same encoder too?
+        trained = json.loads(run_json.read_text()).get("encoder_md5") == md5
+    if not trained:
         run_agent(
             dataset, params.dataset(dataset), reward, params.checkpoint_every, params.task, params.agent,
             paths.demos, encoder, model, folder / "agent", progress=True, pairs=params.pairs,
@@ -109,10 +113,9 @@ def run_probe(dataset: str, reward: str, folder: Path, overrides: list[str], par
     stall.main([*common, "--out", str(folder / "stall.json")])
     info = {
         "dataset": dataset, "reward": reward, "variant": variant_of(folder), "seed": params.agent.seed,
-        "encoder_md5": hashlib.md5(encoder.read_bytes()).hexdigest() if encoder else None,
-        "overrides": over, "commit": commit(), "machine": machine(),
+        "encoder_md5": md5, "overrides": over, "commit": commit(), "machine": machine(),
     }  # fmt: skip
-    write_json(folder / "run.json", info)
+    write_json(run_json, info)
     return info
 
 

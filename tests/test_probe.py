@@ -49,6 +49,10 @@ def test_a_probe_writes_a_run_folder_with_its_overrides(repo):
     before = (folder / "model.zip").stat().st_mtime_ns
     run_probe("tiny", "tdc", folder, sets, repo / "params.yaml", encoder)
     assert (folder / "model.zip").stat().st_mtime_ns == before
+    # With another encoder it is.
+    other = write_encoder(repo / "tdc4.safetensors", "tdc", 8, 4)
+    assert run_probe("tiny", "tdc", folder, sets, repo / "params.yaml", other)["encoder_md5"] != info["encoder_md5"]
+    assert (folder / "model.zip").stat().st_mtime_ns != before
 
 
 @pytest.mark.parametrize(
