@@ -35,7 +35,8 @@ from stages.task.rewards import REWARDS
 
 def apply_overrides(raw: dict, overrides: list[str]) -> dict:
     """Set each `a.b.c=value` (the value read as YAML, as `dvc exp run -S` does) in the params dict `raw`, in
-    place; returns them as {key: value}. A key params.yaml does not have is an error, not a new key."""
+    place; returns them as {key: value}. A section params.yaml lacks is an error here; a key it lacks is
+    added, and `parse_params` refuses it unless the schema has it (`tdc_by_dataset.maze8_10k.epochs`)."""
     out = {}
     for item in overrides:
         key, sep, text = item.partition("=")
@@ -47,8 +48,6 @@ def apply_overrides(raw: dict, overrides: list[str]) -> dict:
             node = node.get(part) if isinstance(node, dict) else None
             if not isinstance(node, dict):
                 raise ParamsError(f"-S {key}: params.yaml has no section {'.'.join(path[: depth + 1])}")
-        if last not in node:
-            raise ParamsError(f"-S {key}: params.yaml has no key {last!r} there; known: {sorted(node)}")
         node[last] = out[key] = yaml.safe_load(text)
     return out
 

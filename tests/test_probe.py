@@ -57,7 +57,7 @@ def test_a_probe_writes_a_run_folder_with_its_overrides(repo):
 
 @pytest.mark.parametrize(
     "override, named",
-    [("agent.sede=1", "'sede'"), ("agnt.seed=1", "section agnt"), ("agent.seed", "key=value"),
+    [("agent.sede=1", "unknown key.*sede"), ("agnt.seed=1", "section agnt"), ("agent.seed", "key=value"),
      ("agent.policy.view.x=1", "section agent.policy.view")],
 )  # fmt: skip
 def test_a_bad_override_names_the_key_and_writes_nothing(repo, override, named):
@@ -77,4 +77,5 @@ def test_overrides_and_variants():
     assert apply_overrides(raw, ["agent.policy.view=egocentric", "agent.seed=2"]) == {
         "agent.policy.view": "egocentric", "agent.seed": 2}  # fmt: skip
     assert raw == {"agent": {"seed": 2, "policy": {"view": "egocentric"}}}
+    assert apply_overrides(raw, ["agent.policy.hidden=32"]) == {"agent.policy.hidden": 32}  # a key params.yaml lacks
     assert variant_of(Path("x/egocentric_action_seed12")) == "egocentric_action" and variant_of(Path("a_b")) == "a_b"
