@@ -17,7 +17,6 @@ import hashlib
 import json
 import platform
 import re
-import subprocess
 from pathlib import Path
 
 import yaml
@@ -26,8 +25,9 @@ from stages import evaluate
 from stages.agent import stall
 from stages.agent.train import run_agent
 from stages.atomic import atomic_path, write_json
-from stages.errors import run_cli
-from stages.params import ParamsError, parse_params
+from stages.collect import git
+from stages.errors import BadFileError, run_cli
+from stages.params import ParamsError, load_params, parse_params
 from stages.paths import DatasetPaths
 from stages.runtime import cpu_has_bf16
 from stages.task.rewards import REWARDS
@@ -60,11 +60,10 @@ def variant_of(folder: Path) -> str:
 def commit() -> str | None:
     """The checkout's commit, with `+changes` where tracked files differ from it; None outside git."""
     try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True)
-    except (OSError, subprocess.CalledProcessError):
+        sha, dirty = git("rev-parse", "--short", "HEAD"), git("status", "--porcelain", "--untracked-files=no")
+    except (BadFileError, OSError):
         return None
-    return sha.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+    return sha.strip() + ("+changes" if dirty.strip() else "")
 
 
 def machine() -> str:
@@ -83,9 +82,8 @@ def run_probe(dataset: str, reward: str, folder: Path, overrides: list[str], par
               encoder: Path | None = None) -> dict:  # fmt: skip
     """Train, evaluate and read out one run into `folder`; returns its run.json."""
     folder = Path(folder)
-    raw = yaml.safe_load(Path(params_path).read_text()) if Path(params_path).exists() else None
-    if not isinstance(raw, dict):
-        raise ParamsError(f"{params_path}: not a params file")
+    load_params(params_path)  # the base file's own errors (missing, not YAML, invalid), as every stage reports them
+    raw = yaml.safe_load(Path(params_path).read_text())
     over = apply_overrides(raw, overrides)
     params = parse_params(raw)  # validated before anything is written
     text = yaml.safe_dump(raw, sort_keys=False)
