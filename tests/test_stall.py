@@ -7,7 +7,7 @@ from tiny import AGENT, DATASET, TASK, write_demos, write_encoder
 
 from stages.agent.model_file import load_model
 from stages.agent.rollout import sequences_condition
-from stages.agent.stall import ACTIONS, diagnose, lookahead, policy_readout, summary
+from stages.agent.stall import ACTIONS, assisted, diagnose, lookahead, policy_readout, summary
 from stages.agent.train import run_agent
 from stages.records import read_frames, read_mazes
 from stages.task.rewards import reward_encoder
@@ -70,3 +70,14 @@ def test_the_lookahead_is_reward_plus_discounted_value_and_keeps_the_state(tiny)
         assert ahead[a] == pytest.approx(expected, abs=1e-6)
         if a == int(video.action[frame - 1]):
             assert reward[0] == 1.0  # the expert's action reaches the checkpoint
+
+
+def test_assists_replay_from_the_stall_and_carry_the_agent_to_the_last_checkpoint(tiny):
+    model, make = tiny
+    unassisted = diagnose(model, make(), gamma=0.99)["last_checkpoint_paid"]
+    cond = make()
+    reached = assisted(model, cond, 1000)
+    assert reached[0] == unassisted and reached == sorted(reached)
+    # Each assist takes the expert's step where the policy leaves the path: enough of them walk the video.
+    assert reached[-1] == cond.envs[0].seq.num_checkpoints - 1 and len(reached) <= 1001
+    assert assisted(model, make(), 2) == reached[:3]

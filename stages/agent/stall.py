@@ -8,7 +8,10 @@ each action, its entropy, the value V(s), and a one-step lookahead r + γ·V(s')
 gives the expert's action almost no probability while its own lookahead ranks it first has stopped
 exploring; one whose lookahead ranks it low has not learned where it leads.
 
-    python -m stages.agent.stall maze16_10k tdc --model M --encoder E [--out stall.json]
+Replayed with the expert's action at its first stalls (`--assists N`), it says how many such single-state
+failures stand between the agent and a checkpoint.
+
+    python -m stages.agent.stall maze16_10k tdc --model M --encoder E [--out stall.json] [--assists 3]
 """
 
 from __future__ import annotations
@@ -60,14 +63,23 @@ def pose(grid: np.ndarray) -> list[int]:
     return [int(x), int(y), int(grid[x, y, 2])]
 
 
-def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000) -> dict:
-    """Play the condition's first sequence deterministically to its episode's end (one sub-env); its last
-    stretch without progress, and the policy's readout where that stretch leaves the expert's path."""
+def frame_after(env: MazeSequenceEnv, first_frame: np.ndarray, paid: int, solved: int, frame: int) -> int:
+    """The video frame the agent stands on after its step from video frame `frame` (paid and solved as they
+    were before it): the new maze's start once it solves one, else the checkpoint it was paid, else the next
+    frame (it took the expert's action)."""
+    if env.solved[0] > solved:
+        return int(first_frame[env.maze[0]])
+    return int(env.seq.checkpoint_frame[env.last_paid[0]]) if env.last_paid[0] > paid else frame + 1
+
+
+def play(model: PPO, cond: Condition, obs: dict, frame: int, max_steps: int) -> dict:
+    """Deterministic play of the condition's first sub-env from its present state (`obs`, on video frame
+    `frame`) to its episode's end: progress, the last stretch without it, and where that stretch left the
+    expert's path (obs, env state, step, video frame)."""
     env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
     world = env.world_actions(np.arange(env.single_action_space.n))  # the world's action of each of the policy's
-    obs, _ = env.reset()
-    paid, solved, steps, end = -1, 0, 0, "step limit"
-    stretch_start, frame, visited, divergence = 0, 0, {obs["grid"][0].tobytes()}, None
+    paid, solved, steps, end = int(env.last_paid[0]), int(env.solved[0]), 0, "step limit"
+    stretch_start, visited, divergence = 0, {obs["grid"][0].tobytes()}, None
     while steps < max_steps:
         probs, _ = policy_readout(model, obs)
         action = int(probs.argmax())
@@ -82,14 +94,47 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
             end = "terminated" if terminated[0] else "time limit"
             break
         if int(env.solved[0]) > solved or int(env.last_paid[0]) > paid:  # progress: a new stretch
-            # the frame the agent now stands on: the new maze's start, else the checkpoint just paid
-            frame = first_frame[env.maze[0]] if env.solved[0] > solved else env.seq.checkpoint_frame[env.last_paid[0]]
+            frame = frame_after(env, first_frame, paid, solved, frame)
             paid, solved = int(env.last_paid[0]), int(env.solved[0])
             stretch_start, visited, divergence = steps, set(), None
         visited.add(obs["grid"][0].tobytes())
     if divergence is None:  # it never left the path (the episode ended on it)
         divergence = (obs, env.get_state(), steps, frame)
-    at_obs, at_state, at_step, at_frame = divergence
+    return {"paid": paid, "solved": solved, "steps": steps, "end": end, "stretch_start": stretch_start,
+            "visited": len(visited), "divergence": divergence}  # fmt: skip
+
+
+def assisted(model: PPO, cond: Condition, assists: int, max_steps: int = 100_000) -> list[int]:
+    """The last checkpoint the deterministic policy pays from maze 0 when the expert's action replaces its
+    own where it leaves the path at its first k stalls, k = 0..assists: how many single-state failures
+    stand between the agent and a checkpoint."""
+    env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
+    world = list(env.world_actions(np.arange(env.single_action_space.n)))
+    (obs, _), frame, reached = env.reset(), 0, []
+    for _ in range(assists + 1):
+        run = play(model, cond, obs, frame, max_steps)
+        reached.append(run["paid"])
+        _, state, _, at_frame = run["divergence"]
+        if len(reached) > assists or run["end"] == "step limit" or video.action[at_frame] not in world:
+            break
+        env.set_state(state)
+        paid, solved = int(env.last_paid[0]), int(env.solved[0])
+        obs, _, terminated, truncated, _ = env.step(np.array([world.index(video.action[at_frame])]))
+        if terminated[0] or truncated[0]:
+            break
+        frame = frame_after(env, first_frame, paid, solved, at_frame)
+    return reached
+
+
+def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000) -> dict:
+    """Play the condition's first sequence deterministically to its episode's end (one sub-env); its last
+    stretch without progress, and the policy's readout where that stretch leaves the expert's path."""
+    env, video = cond.envs[0], cond.videos[0]
+    world = env.world_actions(np.arange(env.single_action_space.n))
+    obs, _ = env.reset()
+    run = play(model, cond, obs, 0, max_steps)
+    steps, stretch_start = run["steps"], run["stretch_start"]
+    at_obs, at_state, at_step, at_frame = run["divergence"]
     env.set_state(at_state)
     probs, value = policy_readout(model, at_obs)
     ahead = lookahead(model, env, gamma)
@@ -98,11 +143,11 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
     expert = int(expert[0]) if len(expert) else -1
     named = lambda v: {ACTIONS[w]: float(f"{v[a]:.3g}") for a, w in enumerate(world)}  # noqa: E731
     out = {
-        "mazes_solved": solved, "last_checkpoint_paid": paid, "checkpoints": int(env.seq.num_checkpoints),
-        "episode_end": end, "episode_steps": steps,
+        "mazes_solved": run["solved"], "last_checkpoint_paid": run["paid"],
+        "checkpoints": int(env.seq.num_checkpoints), "episode_end": run["end"], "episode_steps": steps,
         "stall": {
             "maze": int(env.maze[0]), "from_step": stretch_start, "steps": steps - stretch_start,
-            "states_visited": len(visited),
+            "states_visited": run["visited"],
             "heading_to_checkpoint": heading,
             "checkpoint_maze": int(env.seq.checkpoint_maze[heading]) if heading is not None else None,
             "checkpoint_pose": pose(env.seq.checkpoint_obs[heading]) if heading is not None else None,
@@ -138,6 +183,8 @@ def summary(d: dict) -> str:
         r = v["expert_action_rank"]
         text += (f"\nthe expert's action {v['expert_action']!r}: rank {r['policy']} by the policy, "
                  f"{r['lookahead']} by the lookahead")  # fmt: skip
+    if "assisted" in d:
+        text += f"\nthe last checkpoint paid with the expert's action at its first 0, 1, … stalls: {d['assisted']}"
     return text
 
 
@@ -146,7 +193,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--model", type=Path, help="a model.zip (default: the agent stage's)")
     parser.add_argument("--encoder", type=Path, help="the encoder it was trained with (default: the stage's)")
     parser.add_argument("--out", type=Path, help="also write the readout here as JSON")
+    parser.add_argument("--assists", type=int, default=3, help="replay with the expert's action at up to N stalls")
     args = parser.parse_args(argv)
+    if args.assists < 0:
+        parser.error(f"--assists must be 0 or more, not {args.assists}")
     params = load_params(args.params)
     paths = DatasetPaths(args.dataset)
     dataset = params.dataset(args.dataset)
@@ -162,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
     )  # fmt: skip
     torch.set_num_threads(1)
     out = {"dataset": args.dataset, "reward": args.reward, "model": str(model_path),
-           **diagnose(model, cond, params.agent.gamma)}  # fmt: skip
+           **diagnose(model, cond, params.agent.gamma), "assisted": assisted(model, cond, args.assists)}  # fmt: skip
     print(summary(out))
     if args.out:
         write_json(args.out, out)
