@@ -145,6 +145,7 @@ agent:
                         # (none: raw); it learns more (reports/experiments/agent_probes)
     view: grid          # the maze as it is (the paper); egocentric: turned and centred on the agent
     net_arch: [64]      # SB3's policy and value heads
+    action_floor: 0.0   # ε: the policy is (1 − ε)·softmax + ε/A, every action kept at ε/A at least (0: SB3's)
     precision: auto     # the extractor in bf16 where the CPU has bf16 units
   save_every: 50        # rollouts between resumable checkpoints
   heldout_every: 50     # rollouts between plays of held-out mazes (curves.tsv heldout_solved); 0: never

@@ -191,6 +191,9 @@ class PolicyParams(Section):
         "grid", description="grid: the maze as it is (the paper); egocentric: turned and centred on the agent"
     )
     net_arch: list[int] = Field([64], description="SB3's policy and value MLPs after the features, each layer's width")
+    action_floor: float = Field(
+        0.0, ge=0.0, lt=1.0, description="ε: the policy is (1 − ε)·softmax + ε/A, each action at least ε/A (0: off)"
+    )
     precision: Literal["auto", "fp32", "bf16"] = Field("auto", description="auto: bf16 on bf16 units")
 
     @model_validator(mode="after")

@@ -243,8 +243,8 @@ def test_a_time_limit_end_is_bootstrapped_or_terminal(world, truncation):
 @pytest.mark.parametrize(
     "policy",
     [dict(net="paper", channels=[4, 4, 8], hidden=16), dict(goal_input="gru", goal_norm="unit"),
-     dict(view="egocentric")],
-    ids=["paper-net", "gru-unit-goal", "egocentric"],
+     dict(view="egocentric"), dict(action_floor=0.2)],
+    ids=["paper-net", "gru-unit-goal", "egocentric", "action-floor"],
 )  # fmt: skip
 def test_each_policy_option_trains_through_the_stage_reproducibly(world, tmp_path, policy):
     params = TINY.model_copy(
@@ -260,7 +260,26 @@ def test_each_policy_option_trains_through_the_stage_reproducibly(world, tmp_pat
     extractor = loaded.policy.features_extractor
     assert (extractor.net, extractor.goal_input) == (policy.get("net", "patch"), policy.get("goal_input", "concat"))
     assert (extractor.view is not None) == ("view" in policy)  # the model file records a view not the grid's
-    assert loaded.vf_coef == 1.0
+    assert loaded.vf_coef == 1.0 and loaded.policy.action_floor == policy.get("action_floor", 0.0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(floor=st.floats(0.0, 0.99), seed=st.integers(0, 2**16))
+def test_the_action_floor_mixes_the_softmax_with_uniform_and_keeps_its_argmax(world, floor, seed):
+    ds, demos, encoders = world[8]
+    env = make_env(ds, "tdc", 4, TASK, 4, demos, encoders["tdc"])
+    plain = make_ppo(env, TINY).policy
+    floored = make_ppo(env, TINY.model_copy(update=dict(policy=TINY.policy.model_copy(update={"action_floor": floor}))))
+    floored.policy.load_state_dict(plain.state_dict())
+    torch.manual_seed(seed)
+    latent = torch.randn(4, TINY.policy.net_arch[-1]) * 10
+    p = plain._get_action_dist_from_latent(latent).distribution.probs
+    q = floored.policy._get_action_dist_from_latent(latent).distribution.probs
+    n = p.shape[-1]
+    assert torch.allclose(q, (1 - floor) * p + floor / n) and torch.all(q >= floor / n - 1e-7)
+    assert torch.allclose(q.sum(-1), torch.ones(4)) and torch.equal(q.argmax(-1), p.argmax(-1))
+    if floor == 0.0:
+        assert torch.equal(q, p)  # off: SB3's own distribution
 
 
 def logged_row(env, actions):

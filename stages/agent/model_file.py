@@ -21,10 +21,9 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer
-from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 
-from stages.agent.policy import GridGoalExtractor
+from stages.agent.policy import FlooredPolicy, GridGoalExtractor
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, InputError, MissingFileError
 from stages.params import AgentParams, PolicyParams, TaskParams
@@ -58,6 +57,7 @@ def policy_kwargs(policy: PolicyParams, bf16: bool) -> dict:
         },  # fmt: skip
         "normalize_images": False,  # the grid holds category codes, not pixels
         "net_arch": list(policy.net_arch),
+        "action_floor": policy.action_floor,
     }
 
 
@@ -132,7 +132,7 @@ def rebuilt_objects(run: dict) -> dict:
         obs["action"] = spaces.Box(0.0, 1.0, (actions,), dtype=np.float32)
     agent = AgentParams(learning_rate=run["learning_rate"], clip_range=run["clip_range"])
     return {
-        "policy_class": MultiInputActorCriticPolicy,
+        "policy_class": FlooredPolicy,
         "policy_kwargs": policy_kwargs(PolicyParams(**run["policy"]), run["bf16"]),
         **schedules(agent),
         "observation_space": spaces.Dict(obs),

@@ -40,6 +40,11 @@ its backward pass is far cheaper on a CPU (no scatter-add); a stride-2 convoluti
 each window, which as one matrix product on channels-last tensors costs a fraction of oneDNN's small
 convolutions (most of PPO's update). With `bf16` the extractor runs under bf16 autocast (its output
 cast back to fp32), in rollouts and updates alike.
+
+`FlooredPolicy` is SB3's policy whose action distribution is (1 − ε)·softmax + ε/A (`policy.action_floor`
+ε, A actions): every action keeps at least ε/A, so a state the agent stands on for a whole time limit
+still tries each action. Sampling, log-probabilities and entropy all use that mixture (PPO stays on its
+own policy); the most likely action is the softmax's. ε = 0 is SB3's policy, unchanged.
 """
 
 from __future__ import annotations
@@ -47,8 +52,11 @@ from __future__ import annotations
 import gymnasium
 import torch
 import torch.nn.functional as F
+from stable_baselines3.common.distributions import Distribution
+from stable_baselines3.common.policies import MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
+from torch.distributions import Categorical
 
 from stages.encoders.networks import VOCAB
 from stages.world.maze import DIR_TO_VEC, OBJ_AGENT
@@ -234,3 +242,18 @@ class GridGoalExtractor(BaseFeaturesExtractor):
             else:
                 features = self.gru(features, self.goal_net(goal))
         return torch.cat([features, obs["action"].to(features.dtype)], dim=1) if self.actions else features
+
+
+class FlooredPolicy(MultiInputActorCriticPolicy):
+    """SB3's actor-critic with each action's probability at least `action_floor` / A (see the module's doc)."""
+
+    def __init__(self, *args, action_floor: float = 0.0, **kwargs):
+        self.action_floor = action_floor
+        super().__init__(*args, **kwargs)
+
+    def _get_action_dist_from_latent(self, latent_pi: torch.Tensor) -> Distribution:
+        dist = super()._get_action_dist_from_latent(latent_pi)
+        if self.action_floor > 0:
+            probs = dist.distribution.probs
+            dist.distribution = Categorical(probs=(1 - self.action_floor) * probs + self.action_floor / probs.shape[-1])
+        return dist

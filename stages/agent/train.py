@@ -36,6 +36,7 @@ from tqdm import tqdm
 from stages import paper
 from stages.agent.figure import curves_png
 from stages.agent.model_file import policy_kwargs, run_record, save_model, schedules
+from stages.agent.policy import FlooredPolicy
 from stages.agent.resume import discard_resume, load_resume, save_resume
 from stages.agent.rollout import heldout_ids, play, ppo_policy, run_figures, sequences_condition
 from stages.agent.vec_env import SB3VecEnv
@@ -157,7 +158,7 @@ def ppo_settings(params: AgentParams) -> dict:
 def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     """SB3 PPO with the paper's settings and our features extractor."""
     bf16 = policy_bf16(params.policy.precision, params.device)
-    return PPO("MultiInputPolicy", env, policy_kwargs=policy_kwargs(params.policy, bf16), **ppo_settings(params))
+    return PPO(FlooredPolicy, env, policy_kwargs=policy_kwargs(params.policy, bf16), **ppo_settings(params))
 
 
 class PhaseTimer(BaseCallback):
