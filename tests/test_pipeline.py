@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from tiny import tiny_params
 
 ROOT = Path(__file__).resolve().parents[1]
 DATASETS = {  # the names dvc.yaml's metrics and plots list, tiny
@@ -24,22 +25,6 @@ DATASETS = {  # the names dvc.yaml's metrics and plots list, tiny
     "maze16_1k": {"grid_size": 16, "mazes": 10, "min_rooms": 3, "max_rooms": 6, "seed": 3},
     "maze16_10k": {"grid_size": 16, "mazes": 10, "min_rooms": 3, "max_rooms": 6, "seed": 4},
 }
-ENCODER = {"epochs": 1, "val_size": 200, "channels": 4, "threads": 1}
-
-
-def tiny_params() -> dict:
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["datasets"] = DATASETS
-    params["demos"]["image_mazes"] = 1
-    params["pairs"].update(sizes={"train": 2000, "val": 500, "test": 500}, shard_rows=1000)
-    params["tdc"].update(ENCODER, epoch_size=500, embedding_dim=8)
-    params["tdc_by_dataset"] = {name: {} for name in DATASETS}
-    params["vae"].update(ENCODER, epoch_size=200, latent_dim=4, kl_warmup_epochs=0)
-    params["analysis"].update(mazes=2, triplets_per_maze=100, pairs=200, pca_mazes=1)
-    params["agent"].update(total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1, threads=1)
-    params["agent"]["policy"].update(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16])
-    params["evaluate"].update(seeds=1, train_mazes=3, heldout_mazes=2, gif_mazes=1, image_tile_px=4)
-    return params
 
 
 def run(repo: Path, *args: str) -> subprocess.CompletedProcess:
@@ -69,7 +54,7 @@ def test_the_pipeline_as_its_users_run_it(tmp_path):
     (repo / "data").mkdir()
     (repo / "reports/experiments").mkdir(parents=True)
     (repo / "reports/experiments/README.md").write_text("Experiment results would go here.\n")
-    (repo / "params.yaml").write_text(yaml.safe_dump(tiny_params(), sort_keys=False))
+    (repo / "params.yaml").write_text(yaml.safe_dump(tiny_params(DATASETS), sort_keys=False))
     sh(repo, "git", "init", "-q")
     sh(repo, "dvc", "init", "-q")
     sh(repo, "git", "add", "-A")

@@ -6,25 +6,19 @@ from pathlib import Path
 
 import pytest
 import yaml
-from tiny import AGENT, DATASET, write_demos, write_encoder
+from tiny import AGENT, DATASET, tiny_params, write_demos, write_encoder
 
 from stages.params import ParamsError
 from stages.probe import apply_overrides, run_probe, variant_of
 from stages.runs import run_row
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
 def repo(tmp_path, monkeypatch):
     """A working directory with the tiny dataset's demos at data/demos/tiny and a params.yaml for it."""
     write_demos(tmp_path / "data/demos", "tiny", DATASET)
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    params["datasets"], params["tdc_by_dataset"] = {"tiny": DATASET.model_dump()}, {"tiny": {}}
-    sizes = AGENT.model_dump(include={"total_timesteps", "n_envs", "n_steps", "n_minibatches", "n_epochs"})
-    params["agent"].update(sizes, datasets=["tiny"], threads=1, heldout_mazes=2)
-    params["agent"]["policy"].update(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16])
-    params["evaluate"].update(seeds=1, train_mazes=3, heldout_mazes=2, gif_mazes=1, image_tile_px=4)
+    params = tiny_params({"tiny": DATASET.model_dump()})
+    params["agent"].update(datasets=["tiny"], heldout_mazes=2)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     monkeypatch.chdir(tmp_path)
     return tmp_path

@@ -4,6 +4,7 @@ the tiny dataset, agent and task that the agent-playing tests train on."""
 from pathlib import Path
 
 import torch
+import yaml
 
 from stages.demos import run_demos
 from stages.encoders import save_encoder
@@ -18,6 +19,26 @@ AGENT = AgentParams(
     policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
 )  # fmt: skip
 TASK = TaskParams(time_limit=20)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny_params(datasets: dict[str, dict]) -> dict:
+    """The project's params.yaml with `datasets` and every stage sized for tests (encoders of one epoch,
+    the agent of AGENT, a one-seed evaluation), as a dict ready to dump."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    encoder = {"epochs": 1, "val_size": 200, "channels": 4, "threads": 1}
+    params["datasets"], params["tdc_by_dataset"] = datasets, {name: {} for name in datasets}
+    params["demos"]["image_mazes"] = 1
+    params["pairs"].update(sizes={"train": 2000, "val": 500, "test": 500}, shard_rows=1000)
+    params["tdc"].update(encoder, epoch_size=500, embedding_dim=8)
+    params["vae"].update(encoder, epoch_size=200, latent_dim=4, kl_warmup_epochs=0)
+    params["analysis"].update(mazes=2, triplets_per_maze=100, pairs=200, pca_mazes=1)
+    sizes = {"total_timesteps", "n_envs", "n_steps", "n_minibatches", "n_epochs"}
+    params["agent"].update(AGENT.model_dump(include=sizes), threads=1)
+    net = {"channels", "hidden", "goal_features", "net_arch"}
+    params["agent"]["policy"].update(AGENT.policy.model_dump(include=net))
+    params["evaluate"].update(seeds=1, train_mazes=3, heldout_mazes=2, gif_mazes=1, image_tile_px=4)
+    return params
 
 
 def write_demos(root: Path, name: str, dataset: DatasetParams) -> Path:
