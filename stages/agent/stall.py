@@ -104,31 +104,43 @@ def play(model: PPO, cond: Condition, obs: dict, frame: int, max_steps: int) -> 
             "visited": len(visited), "divergence": divergence}  # fmt: skip
 
 
-def assisted(model: PPO, cond: Condition, assists: int, max_steps: int = 100_000) -> list[int]:
+def expert_action(world: np.ndarray, video, frame: int) -> int | None:
+    """The policy's number of the expert's action at video frame `frame`; None where it has none (the last
+    frame) or the policy cannot take it."""
+    mine = np.flatnonzero(world == video.action[frame])
+    return int(mine[0]) if len(mine) else None
+
+
+def assisted(
+    model: PPO, cond: Condition, assists: int, max_steps: int = 100_000, first: dict | None = None
+) -> list[int]:
     """The last checkpoint the deterministic policy pays from maze 0 when the expert's action replaces its
     own where it leaves the path at its first k stalls, k = 0..assists: how many single-state failures
-    stand between the agent and a checkpoint."""
+    stand between the agent and a checkpoint. `first`: the unassisted play from maze 0, where one was made."""
     env, video, first_frame = cond.envs[0], cond.videos[0], cond.mazes[0].first_frame.to_numpy()
-    world = list(env.world_actions(np.arange(env.single_action_space.n)))
-    (obs, _), frame, reached = env.reset(), 0, []
-    for _ in range(assists + 1):
-        run = play(model, cond, obs, frame, max_steps)
-        reached.append(run["paid"])
+    world = env.world_actions(np.arange(env.single_action_space.n))
+    if first is None:
+        first = play(model, cond, env.reset()[0], 0, max_steps)
+    run, reached = first, [first["paid"]]
+    while len(reached) <= assists:
         _, state, _, at_frame = run["divergence"]
-        if len(reached) > assists or run["end"] == "step limit" or video.action[at_frame] not in world:
+        expert = expert_action(world, video, at_frame)
+        if run["end"] == "step limit" or expert is None:
             break
         env.set_state(state)
         paid, solved = int(env.last_paid[0]), int(env.solved[0])
-        obs, _, terminated, truncated, _ = env.step(np.array([world.index(video.action[at_frame])]))
+        obs, _, terminated, truncated, _ = env.step(np.array([expert]))
         if terminated[0] or truncated[0]:
             break
-        frame = frame_after(env, first_frame, paid, solved, at_frame)
+        run = play(model, cond, obs, frame_after(env, first_frame, paid, solved, at_frame), max_steps)
+        reached.append(run["paid"])
     return reached
 
 
-def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000) -> dict:
+def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000, assists: int | None = None) -> dict:
     """Play the condition's first sequence deterministically to its episode's end (one sub-env); its last
-    stretch without progress, and the policy's readout where that stretch leaves the expert's path."""
+    stretch without progress, and the policy's readout where that stretch leaves the expert's path; with
+    `assists`, the same play assisted (`assisted`, from this play on)."""
     env, video = cond.envs[0], cond.videos[0]
     world = env.world_actions(np.arange(env.single_action_space.n))
     obs, _ = env.reset()
@@ -139,8 +151,7 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
     probs, value = policy_readout(model, at_obs)
     ahead = lookahead(model, env, gamma)
     heading = int(env.pointer[0]) if env._embedding and env.pointer[0] < env.seq.num_checkpoints else None
-    expert = np.flatnonzero(world == video.action[at_frame])  # the policy's number of it; none on the last frame
-    expert = int(expert[0]) if len(expert) else -1
+    expert = expert_action(world, video, at_frame)
     named = lambda v: {ACTIONS[w]: float(f"{v[a]:.3g}") for a, w in enumerate(world)}  # noqa: E731
     out = {
         "mazes_solved": run["solved"], "last_checkpoint_paid": run["paid"],
@@ -154,16 +165,18 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
         },
         "divergence": {
             "step": at_step, "steps_on_path": at_step - stretch_start, "video_frame": int(at_frame),
-            "pose": pose(at_obs["grid"][0]), "expert_action": ACTIONS[world[expert]] if expert >= 0 else None,
+            "pose": pose(at_obs["grid"][0]), "expert_action": ACTIONS[world[expert]] if expert is not None else None,
             "policy": named(probs), "entropy": round(float(-(probs * np.log(np.maximum(probs, 1e-30))).sum()), 4),
             "value": round(value, 6), "lookahead": named(ahead),
         },
     }  # fmt: skip
-    if expert >= 0:
+    if expert is not None:
         out["divergence"]["expert_action_rank"] = {
             "policy": int((probs > probs[expert]).sum()) + 1,
             "lookahead": int((ahead > ahead[expert]).sum()) + 1,
         }
+    if assists is not None:
+        out["assisted"] = assisted(model, cond, assists, max_steps, first=run)
     return out
 
 
@@ -212,7 +225,7 @@ def main(argv: list[str] | None = None) -> None:
     )  # fmt: skip
     torch.set_num_threads(1)
     out = {"dataset": args.dataset, "reward": args.reward, "model": str(model_path),
-           **diagnose(model, cond, params.agent.gamma), "assisted": assisted(model, cond, args.assists)}  # fmt: skip
+           **diagnose(model, cond, params.agent.gamma, assists=args.assists)}  # fmt: skip
     print(summary(out))
     if args.out:
         write_json(args.out, out)
