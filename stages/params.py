@@ -421,17 +421,21 @@ def parse_params(raw: Any) -> Params:
     return build(Params, raw)
 
 
-def load_params(path: str | Path = "params.yaml") -> Params:
+def read_params_file(path: str | Path = "params.yaml") -> Any:
+    """The params file as YAML data, not yet validated (the probe sets its overrides in it first)."""
     path = Path(path)
     if not path.exists():
         raise ParamsError(f"{path}: parameters file not found")
     try:
-        raw = yaml.safe_load(path.read_bytes().decode("utf-8"))
+        return yaml.safe_load(path.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as e:
         raise ParamsError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
     except yaml.YAMLError as e:
         raise ParamsError(f"{path}: not valid YAML: {e}") from e
-    return parse_params(raw)
+
+
+def load_params(path: str | Path = "params.yaml") -> Params:
+    return parse_params(read_params_file(path))
 
 
 def stage_parser(doc: str | None) -> argparse.ArgumentParser:

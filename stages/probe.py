@@ -27,7 +27,7 @@ from stages.agent.train import run_agent
 from stages.atomic import atomic_path, write_json
 from stages.collect import git
 from stages.errors import BadFileError, run_cli
-from stages.params import ParamsError, load_params, parse_params
+from stages.params import ParamsError, parse_params, read_params_file
 from stages.paths import DatasetPaths
 from stages.runtime import cpu_has_bf16
 from stages.task.rewards import REWARDS
@@ -82,8 +82,7 @@ def run_probe(dataset: str, reward: str, folder: Path, overrides: list[str], par
               encoder: Path | None = None) -> dict:  # fmt: skip
     """Train, evaluate and read out one run into `folder`; returns its run.json."""
     folder = Path(folder)
-    load_params(params_path)  # the base file's own errors (missing, not YAML, invalid), as every stage reports them
-    raw = yaml.safe_load(Path(params_path).read_text())
+    raw = read_params_file(params_path)
     over = apply_overrides(raw, overrides)
     params = parse_params(raw)  # validated before anything is written
     text = yaml.safe_dump(raw, sort_keys=False)

@@ -16,9 +16,8 @@ from pathlib import Path
 
 import pytest
 import yaml
-from tiny import tiny_params
+from tiny import ROOT, tiny_params
 
-ROOT = Path(__file__).resolve().parents[1]
 DATASETS = {  # the names dvc.yaml's metrics and plots list, tiny
     "maze8_1k": {"grid_size": 8, "mazes": 20, "min_rooms": 1, "max_rooms": 2, "seed": 1},
     "maze8_10k": {"grid_size": 8, "mazes": 20, "min_rooms": 1, "max_rooms": 2, "seed": 2},

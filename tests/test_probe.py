@@ -60,6 +60,12 @@ def test_a_bad_override_names_the_key_and_writes_nothing(repo, override, named):
     assert not (repo / "exp").exists()
 
 
+def test_a_missing_params_file_is_named(repo):
+    with pytest.raises(ParamsError, match="nope.yaml: parameters file not found"):
+        run_probe("tiny", "sparse", repo / "exp/run", [], repo / "nope.yaml")
+    assert not (repo / "exp").exists()
+
+
 def test_a_wrong_value_fails_validation_before_anything_is_written(repo):
     with pytest.raises(ParamsError, match="view"):
         run_probe("tiny", "sparse", repo / "exp/run", ["agent.policy.view=sideways"], repo / "params.yaml")
