@@ -256,20 +256,31 @@ def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) 
     return "\n\n".join(filter(None, [agent_table(params, runs, every), figures]))
 
 
+def variant_curves(curves: dict[tuple, list[tuple]], dataset: str, variant: str) -> dict[str, list[tuple]]:
+    """reward → curve of one dataset's `variant` in `curve_over_seeds`' output, with the sparse runs of any
+    variant (the embedding options do not touch them)."""
+    return {key[1]: points for key, points in curves.items()
+            if key[0] == dataset and (key[2] == variant or key[1] == "sparse")}  # fmt: skip
+
+
 def seeds_section(params: Params, root: Path, out: Path, name: str) -> str:
     """Figures 8, 9 and 11 of the committed seed grid `reports/experiments/<name>/` (checkpoints every 4):
-    each reward's mean over its seeds, their range shaded; "" when it holds nothing to draw."""
+    each reward's mean over its seeds, their range shaded, one set of figures per variant of the embedding
+    rewards (the sparse runs, which no embedding option changes, in each); "" when it holds nothing to draw."""
     experiment = root / EXPERIMENTS / name
     by_column = {c: curve_over_seeds(experiment, c) for c in ("mean_steps_per_maze", "max_checkpoint")}
-
-    def curves_of(ds_name: str, column: str) -> dict[str, list[tuple]]:
-        return {key[1]: points for key, points in by_column[column].items() if key[0] == ds_name}
-
-    figures = agent_figures(params, out, agent_datasets(params), curves_of, 4, name)
-    if not figures:  # the grid is not committed, or none of its runs has a curve yet
+    variants = sorted({key[2] for curves in by_column.values() for key in curves if key[1] != "sparse"})
+    parts = []
+    for variant in variants:
+        curves_of = lambda ds_name, column, v=variant: variant_curves(by_column[column], ds_name, v)  # noqa: E731
+        tag = name if len(variants) == 1 else f"{name}_{variant}"
+        if figures := agent_figures(params, out, agent_datasets(params), curves_of, 4, tag):
+            parts.append(figures if len(variants) == 1 else f"Variant `{variant}`:\n\n{figures}")
+    if not parts:  # the grid is not committed, or none of its runs has a curve yet
         return ""
     return (f"Over seeds, `{experiment.relative_to(root)}` (the mean, the range over seeds shaded; its runs table "
-            "is under Experiments below, its README says how the runs were made):\n\n" + figures)  # fmt: skip
+            "is under Experiments below, its README says how the runs were made):\n\n"
+            + "\n\n".join(parts))  # fmt: skip
 
 
 def agent_figures(params: Params, out: Path, datasets: list[str], curves_of, every: int, tag: str) -> str:

@@ -10,7 +10,7 @@ from stages.agent.train import agent_metrics, write_curves
 from stages.atomic import write_json
 from stages.paper import TABLE1
 from stages.params import load_params
-from stages.report import EXPERIMENTS, FIGURE10, SEED_GRIDS, run_report
+from stages.report import EXPERIMENTS, FIGURE10, SEED_GRIDS, run_report, variant_curves
 
 
 def test_with_nothing_built_every_section_says_so_and_prints_the_papers_numbers(tmp_path):
@@ -68,6 +68,28 @@ def test_the_paper_budget_figures_are_drawn_over_the_committed_seeds(tmp_path):
         assert f"(report/paper_budget_seeds_maze16_10k_{figure}.png)" in budget
         assert (tmp_path / f"reports/report/paper_budget_seeds_maze16_10k_{figure}.png").stat().st_size > 0
         assert not (tmp_path / f"reports/report/paper_budget_seeds_maze8_10k_{figure}.png").exists()  # no runs
+
+
+def test_a_grid_with_two_variants_gets_a_set_of_figures_each_with_the_sparse_runs_in_both(tmp_path):
+    params = load_params("params.yaml")
+    grid = tmp_path / EXPERIMENTS / SEED_GRIDS["paper"]
+    for reward, variant in (("tdc", "paper"), ("tdc", "raw_goal"), ("sparse", "paper")):
+        rows = [{"timesteps": 2048 * (i + 1), "episodes": 4 * i, "mean_steps_per_maze": 90.0 - 10 * i,
+                 "max_checkpoint": i, "mazes_solved": 0.5 * i, "episode_return": float(i),
+                 "steps_per_second": 1000.0} for i in range(5)]  # fmt: skip
+        run = grid / "maze16_10k" / reward / f"{variant}_seed0"
+        (run / "agent").mkdir(parents=True)
+        write_curves(run / "agent/curves.tsv", rows)
+        write_json(run / "run.json", {"dataset": "maze16_10k", "reward": reward, "variant": variant, "seed": 0})
+    run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    for variant in ("paper", "raw_goal"):
+        assert f"Variant `{variant}`" in text
+        assert (tmp_path / f"reports/report/paper_budget_seeds_{variant}_maze16_10k_steps.png").stat().st_size > 0
+    curves = {("maze16_10k", "tdc", "paper"): [1], ("maze16_10k", "tdc", "raw_goal"): [2],
+              ("maze16_10k", "sparse", "paper"): [3], ("maze8_10k", "tdc", "raw_goal"): [4]}  # fmt: skip
+    assert variant_curves(curves, "maze16_10k", "raw_goal") == {"tdc": [2], "sparse": [3]}
+    assert variant_curves(curves, "maze16_10k", "paper") == {"tdc": [1], "sparse": [3]}
 
 
 def test_table_2_gives_each_pair_set_as_is_and_centred_and_names_the_nearest_to_the_papers(tmp_path):
