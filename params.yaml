@@ -117,8 +117,9 @@ analysis:
 # dataset x reward (sparse, vae, tdc). The paper's §4.2 gives GAE, lr 2.5e-4 decayed
 # linearly, "gradient clipping at 0.1" and 16 processes; the rest is the Atari recipe of
 # the PPO code it ran (ikostrikov/pytorch-a2c-ppo-acktr), whose clip parameter 0.1 is that
-# "clipping". The budget is cut (the paper: 6 M steps a run); its budget in one command:
-#   dvc exp run -S agent.total_timesteps=6000000
+# "clipping". The budget is cut (the paper: 6 M steps a run); its budget in one command,
+# with the raw goal that learns more there (README, Agents):
+#   dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none
 agent:
   datasets: [maze8_10k, maze16_10k]
   total_timesteps: 1000000
@@ -142,7 +143,7 @@ agent:
     goal_input: concat  # the goal's features beside the grid's; gru: the goal sets a GRU cell's state (the paper)
     goal_features: 64   # (concat) the goal's width
     goal_norm: unit     # the goal mean-centred and L2-normalised, as the paper's embedding network outputs it
-                        # (none: raw); it learns more (reports/experiments/agent_probes)
+                        # (none: raw); unit learns more at this budget, raw at the paper's (README, Agents)
     view: grid          # the maze as it is (the paper); egocentric: turned and centred on the agent
     net_arch: [64]      # SB3's policy and value heads
     action_floor: 0.0   # ε: the policy is (1 − ε)·softmax + ε/A, every action kept at ε/A at least (0: SB3's)
