@@ -13,6 +13,7 @@ A stage output that is missing is reported as missing, not skipped silently.
 from __future__ import annotations
 
 import json
+import statistics
 from pathlib import Path
 
 from stages.atomic import atomic_path, write_json
@@ -423,6 +424,10 @@ def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) 
                         f"(the paper: {theirs['tdc']} and {theirs['vae']})")  # fmt: skip
         if said:
             out.append(f"- **Agents, {label}.** " + "; ".join(said) + ".")
+    for budget_name, grid in SEED_GRIDS.items():
+        if (runs := root / EXPERIMENTS / grid / "runs.tsv").exists():
+            out += seed_grid_reading(read_runs(runs), {"paper": "paper's"}.get(budget_name, budget_name) + " budget",
+                                     params)  # fmt: skip
     if params.task.tau_fraction is None and params.task.tau <= 1e-3:
         out.append(
             f"- With τ = {params.task.tau:g} a checkpoint pays only in its exact state under either encoder (unless "
@@ -448,6 +453,40 @@ def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) 
             f"{fmt(max(rates), True)} of them with deterministic actions: {verdict}."
         )
     return "\n".join(out)
+
+
+def seeds(n: int) -> str:
+    return f"{n} seed" + ("" if n == 1 else "s")
+
+
+def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]:
+    """One line per variant of a seed grid's runs table: per dataset, the TDC's and the VAE's mean best max
+    checkpoint over seeds and in how many of the seeds both ran the TDC is ahead."""
+    best: dict[tuple, dict[int, int]] = {}
+    for r in rows:
+        if r.get("max_checkpoint_best") is not None:
+            best.setdefault((r["variant"], r["dataset"], r["reward"]), {})[r["seed"]] = r["max_checkpoint_best"]
+    lines = []
+    for variant in sorted({v for v, _, reward in best if reward == "tdc"}):
+        said = []
+        for ds in sorted({d for v, d, _ in best if v == variant}):
+            tdc, vae = best.get((variant, ds, "tdc"), {}), best.get((variant, ds, "vae"), {})
+            if not tdc:
+                continue
+            theirs = {r: AGENTS.get((params.datasets[ds].grid_size, 4, r), {}).get("max_checkpoint")
+                      for r in ("tdc", "vae")}  # fmt: skip
+            text = f"{ds}: TDC {statistics.mean(tdc.values()):.1f} over {seeds(len(tdc))} (the paper: {theirs['tdc']})"
+            if vae:
+                paired = [k for k in tdc if k in vae]
+                ahead = sum(tdc[k] > vae[k] for k in paired)
+                text += (f", VAE {statistics.mean(vae.values()):.1f} over {seeds(len(vae))} (the paper: "
+                         f"{theirs['vae']}); the TDC ahead in {ahead} of the {seeds(len(paired))} "
+                         "both ran")  # fmt: skip
+            said.append(text)
+        if said:
+            lines.append(f"- **Agents, {label}, over seeds, variant `{variant}`** (best max checkpoint, mean). "
+                         + "; ".join(said) + ".")  # fmt: skip
+    return lines
 
 
 def experiment_tables(root: Path) -> str:

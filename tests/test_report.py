@@ -10,7 +10,7 @@ from stages.agent.train import agent_metrics, write_curves
 from stages.atomic import write_json
 from stages.paper import TABLE1
 from stages.params import load_params
-from stages.report import EXPERIMENTS, FIGURE10, SEED_GRIDS, run_report, variant_curves
+from stages.report import EXPERIMENTS, FIGURE10, SEED_GRIDS, run_report, seed_grid_reading, variant_curves
 
 
 def test_with_nothing_built_every_section_says_so_and_prints_the_papers_numbers(tmp_path):
@@ -90,6 +90,17 @@ def test_a_grid_with_two_variants_gets_a_set_of_figures_each_with_the_sparse_run
               ("maze16_10k", "sparse", "paper"): [3], ("maze8_10k", "tdc", "raw_goal"): [4]}  # fmt: skip
     assert variant_curves(curves, "maze16_10k", "raw_goal") == {"tdc": [2], "sparse": [3]}
     assert variant_curves(curves, "maze16_10k", "paper") == {"tdc": [1], "sparse": [3]}
+
+
+def test_the_reading_of_a_seed_grid_compares_the_tdc_with_the_vae_seed_by_seed():
+    params = load_params("params.yaml")
+    rows = [{"dataset": "maze8_10k", "reward": r, "variant": "raw_goal", "seed": k, "max_checkpoint_best": v}
+            for r, values in (("tdc", [70, 30, 117]), ("vae", [49, 38])) for k, v in enumerate(values)]  # fmt: skip
+    rows.append({"dataset": "maze8_10k", "reward": "sparse", "variant": "paper", "seed": 0, "max_checkpoint_best": -1})
+    (line,) = seed_grid_reading(rows, "paper's budget", params)
+    assert line.startswith("- **Agents, paper's budget, over seeds, variant `raw_goal`**")
+    assert "maze8_10k: TDC 72.3 over 3 seeds (the paper: ~80), VAE 43.5 over 2 seeds (the paper: ~50)" in line
+    assert "the TDC ahead in 1 of the 2 seeds both ran" in line
 
 
 def test_table_2_gives_each_pair_set_as_is_and_centred_and_names_the_nearest_to_the_papers(tmp_path):
