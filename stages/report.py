@@ -271,12 +271,13 @@ def seeds_section(params: Params, root: Path, out: Path, name: str) -> str:
     experiment = root / EXPERIMENTS / name
     by_column = {c: curve_over_seeds(experiment, c) for c in ("mean_steps_per_maze", "max_checkpoint")}
     variants = sorted({key[2] for curves in by_column.values() for key in curves if key[1] != "sparse"})
+    single = len(variants) == 1  # drawn and named as before variants: no variant in the file names
     parts = []
     for variant in variants:
         curves_of = lambda ds_name, column, v=variant: variant_curves(by_column[column], ds_name, v)  # noqa: E731
-        tag = name if len(variants) == 1 else f"{name}_{variant}"
-        if figures := agent_figures(params, out, agent_datasets(params), curves_of, 4, tag):
-            parts.append(figures if len(variants) == 1 else f"Variant `{variant}`:\n\n{figures}")
+        if figures := agent_figures(params, out, agent_datasets(params), curves_of, 4,
+                                    name if single else f"{name}_{variant}"):  # fmt: skip
+            parts.append(figures if single else f"Variant `{variant}`:\n\n{figures}")
     if not parts:  # the grid is not committed, or none of its runs has a curve yet
         return ""
     return (f"Over seeds, `{experiment.relative_to(root)}` (the mean, the range over seeds shaded; its runs table "
@@ -418,7 +419,7 @@ def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) 
             if "tdc" not in by or "vae" not in by:
                 continue
             ours = {r: by[r]["max_checkpoint"] if by[r]["max_checkpoint"] is not None else -1 for r in ("tdc", "vae")}
-            theirs = {r: AGENTS.get((params.datasets[ds].grid_size, 4, r), {}).get("max_checkpoint") for r in ours}
+            theirs = paper_checkpoints(params, ds)
             ahead = "ahead of" if ours["tdc"] > ours["vae"] else "not ahead of"
             said.append(f"{ds}: TDC to checkpoint {ours['tdc']}, {ahead} the VAE's {ours['vae']} "
                         f"(the paper: {theirs['tdc']} and {theirs['vae']})")  # fmt: skip
@@ -455,6 +456,11 @@ def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) 
     return "\n".join(out)
 
 
+def paper_checkpoints(params: Params, dataset: str) -> dict[str, str | None]:
+    """The paper's max checkpoint of the TDC and the VAE agents on this dataset's grid (checkpoints every 4)."""
+    return {r: AGENTS.get((params.datasets[dataset].grid_size, 4, r), {}).get("max_checkpoint") for r in ("tdc", "vae")}
+
+
 def seeds(n: int) -> str:
     return f"{n} seed" + ("" if n == 1 else "s")
 
@@ -473,8 +479,7 @@ def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]
             tdc, vae = best.get((variant, ds, "tdc"), {}), best.get((variant, ds, "vae"), {})
             if not tdc:
                 continue
-            theirs = {r: AGENTS.get((params.datasets[ds].grid_size, 4, r), {}).get("max_checkpoint")
-                      for r in ("tdc", "vae")}  # fmt: skip
+            theirs = paper_checkpoints(params, ds)
             text = f"{ds}: TDC {statistics.mean(tdc.values()):.1f} over {seeds(len(tdc))} (the paper: {theirs['tdc']})"
             if vae:
                 paired = [k for k in tdc if k in vae]
