@@ -130,6 +130,7 @@ agent:
   learning_rate: 2.5e-4 # the paper's, decayed linearly to 0
   clip_range: 0.1       # the paper's "gradient clipping at 0.1": the recipe's PPO clip
   ent_coef: 0.01        # recipe
+  entropy_target: null  # nats: the bonus rises (x1.05 an update, to 1) while the entropy is below it, back to ent_coef above
   vf_coef: 0.5          # SB3's (the paper's PPO code: 1)
   truncation: bootstrap # a time-limit end bootstrapped from the value (the paper's code: terminal)
   max_grad_norm: 0.5    # recipe

@@ -220,7 +220,11 @@ class AgentParams(Section):
     n_minibatches: int = Field(4, ge=1, le=100_000, description="minibatches per epoch (recipe)")
     learning_rate: float = Field(2.5e-4, ge=0.0, le=1.0, description="Adam, decayed linearly to 0 (the paper)")
     clip_range: float = Field(0.1, ge=0.0, le=10.0, description="PPO clip ε (the paper's 'gradient clipping at 0.1')")
-    ent_coef: float = Field(0.01, ge=0.0, le=10.0, description="entropy bonus (recipe)")
+    ent_coef: float = Field(0.01, ge=0.0, le=10.0, description="entropy bonus (recipe); its floor under entropy_target")
+    entropy_target: float | None = Field(
+        None, ge=0.0, le=10.0,
+        description="nats: the entropy bonus rises while the policy's entropy is below it (null: ent_coef constant)",
+    )  # fmt: skip
     vf_coef: float = Field(0.5, ge=0.0, le=100.0, description="value loss weight (SB3's; the paper's code: 1)")
     truncation: Literal["bootstrap", "terminal"] = Field(
         "bootstrap", description="a time-limit end: bootstrapped from the value, or terminal (the paper's code)"

@@ -12,7 +12,16 @@ from hypothesis import strategies as st
 from tiny import write_encoder
 
 from stages.agent.model_file import load_model
-from stages.agent.train import PhaseTimer, TrainingLog, make_env, make_ppo, run_agent
+from stages.agent.train import (
+    ENT_COEF_CAP,
+    ENTROPY_STEP,
+    PhaseTimer,
+    TrainingLog,
+    adapted_ent_coef,
+    make_env,
+    make_ppo,
+    run_agent,
+)  # fmt: skip
 from stages.encoders import EncoderFileError
 from stages.params import AgentParams, ParamsError, PolicyParams, TaskParams, parse_params
 from stages.records import read_mazes
@@ -339,22 +348,49 @@ def curves(out, timing=False):
     return rows if timing else [r[:-1] for r in rows]
 
 
-def test_an_interrupted_run_resumes_to_the_uninterrupted_runs_model(world, tmp_path, monkeypatch):
+@settings(max_examples=50, deadline=None)
+@given(coef=st.floats(0.0, 1.0), entropy=st.floats(0.0, 3.0), target=st.floats(0.0, 3.0), floor=st.floats(0.0, 0.5))
+def test_the_entropy_bonus_rises_below_the_target_and_falls_back_to_its_floor(coef, entropy, target, floor):
+    coef = max(coef, floor)  # where the controller keeps it
+    new = adapted_ent_coef(coef, entropy, target, floor)
+    assert floor <= new <= ENT_COEF_CAP
+    if entropy < target:  # up one step, unless at the ceiling
+        assert new == pytest.approx(min(coef * ENTROPY_STEP, ENT_COEF_CAP))
+    else:  # down one step, unless at the floor
+        assert new == pytest.approx(max(coef / ENTROPY_STEP, floor))
+
+
+def test_an_entropy_target_raises_the_bonus_each_update_the_entropy_is_below_it(world, tmp_path):
+    # 5 nats is above any policy's entropy over 7 actions (ln 7 < 2): every update raises the bonus.
+    params = TINY.model_copy(update=dict(total_timesteps=128, entropy_target=5.0))
+    train(world, tmp_path, "tdc", params=params)
+    rows = curves(tmp_path / "tdc")
+    used = [float(r[rows[0].index("ent_coef")]) for r in rows[1:]]
+    assert used == [float(f"{TINY.ent_coef * ENTROPY_STEP**k:.4g}") for k in range(2)]
+    assert load_model(tmp_path / "tdc/model.zip").ent_coef == TINY.ent_coef * ENTROPY_STEP  # the last update's
+    train(world, tmp_path / "off", "tdc", params=params.model_copy(update=dict(entropy_target=None)))
+    off = curves(tmp_path / "off/tdc")
+    assert [float(r[off[0].index("ent_coef")]) for r in off[1:]] == [TINY.ent_coef] * 2  # the recipe: constant
+
+
+@pytest.mark.parametrize("entropy_target", [None, 5.0], ids=["constant-bonus", "entropy-target"])
+def test_an_interrupted_run_resumes_to_the_uninterrupted_runs_model(world, tmp_path, monkeypatch, entropy_target):
+    params = TINY.model_copy(update=dict(entropy_target=entropy_target))
     interrupt_at_third_rollout(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
-        train(world, tmp_path / "a", "tdc")
+        train(world, tmp_path / "a", "tdc", params=params)
     out = tmp_path / "a/tdc"
     assert (out / ".resume/model.zip").exists() and not (out / "model.zip").exists()
     saved = json.loads((out / ".resume/state.json").read_text())["rows"]
     monkeypatch.undo()
-    m = train(world, tmp_path / "a", "tdc")
+    m = train(world, tmp_path / "a", "tdc", params=params)
     assert m["timesteps"] == 256
     rows = curves(out, timing=True)[1:]
     assert [int(r[0]) for r in rows] == [64, 128, 192, 256]  # two rollouts from the resume folder, two resumed
     # The first two rows are the resume folder's, timing included (a fresh start would time them anew).
     assert [float(r[-1]) for r in rows[:2]] == [r["steps_per_second"] for r in saved]
     assert not (out / ".resume").exists()
-    train(world, tmp_path / "b", "tdc")  # uninterrupted
+    train(world, tmp_path / "b", "tdc", params=params)  # uninterrupted
     assert curves(out) == curves(tmp_path / "b/tdc")
     assert (out / "model.zip").read_bytes() == (tmp_path / "b/tdc/model.zip").read_bytes()
 

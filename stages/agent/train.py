@@ -54,11 +54,12 @@ from stages.task.rewards import reward_encoder, reward_parser, task_env
 #: maze 0, so empty under random starts), the checkpoints an episode was paid on average;
 #: heldout_solved and heldout_solved_sampled, every `agent.heldout_every` rollouts and at the last, the
 #: share of held-out mazes the policy solves with its most likely and with sampled actions (`HeldoutCheck`).
-#: The update columns are the figures of the PPO update after the rollout (`UPDATE_FIGURES`).
+#: The update columns are the figures of the PPO update after the rollout (`UPDATE_FIGURES`) and the
+#: entropy bonus it used (ent_coef).
 CURVE_COLUMNS = (
     "timesteps", "episodes", "mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return",
     "checkpoints_paid", "heldout_solved", "heldout_solved_sampled",
-    "entropy", "value_loss", "approx_kl", "clip_fraction", "explained_variance", "steps_per_second",
+    "entropy", "ent_coef", "value_loss", "approx_kl", "clip_fraction", "explained_variance", "steps_per_second",
 )  # fmt: skip
 #: Curve column → SB3's logger key (its means over the update's minibatches); entropy is the policy's
 #: mean entropy in nats, which SB3 logs negated as the entropy bonus's loss.
@@ -67,6 +68,8 @@ UPDATE_FIGURES = {
     "clip_fraction": "train/clip_fraction", "explained_variance": "train/explained_variance",
 }  # fmt: skip
 WINDOW = 16
+#: `agent.entropy_target`'s controller: the bonus's factor per update and its ceiling.
+ENTROPY_STEP, ENT_COEF_CAP = 1.05, 1.0
 
 
 def training_mazes(task: TaskParams, pairs: PairsParams, mazes) -> int | None:
@@ -161,6 +164,14 @@ def make_ppo(env: SB3VecEnv, params: AgentParams) -> PPO:
     return PPO(FlooredPolicy, env, policy_kwargs=policy_kwargs(params.policy, bf16), **ppo_settings(params))
 
 
+def adapted_ent_coef(coef: float, entropy: float, target: float, floor: float) -> float:
+    """The entropy bonus after an update of mean entropy `entropy`: ×1.05 below `target`, ÷1.05 at or above
+    it, within [floor, 1]. A one-sided form of SAC's temperature tuning: the agent's frontier moves only
+    while it still explores where the last checkpoint left it, and runs stall once entropy collapses."""
+    step = ENTROPY_STEP if entropy < target else 1 / ENTROPY_STEP
+    return max(floor, min(coef * step, ENT_COEF_CAP))
+
+
 class PhaseTimer(BaseCallback):
     """Seconds PPO spends collecting rollouts and updating the policy (each update runs between the end
     of one rollout and the start of the next); torch runs rollouts on one thread (a forward pass of
@@ -202,8 +213,10 @@ class TrainingLog(PhaseTimer):
         self, rows: list[dict], total: int, save_every: int, save, progress: bool, update_threads: int = 1,
         returns: np.ndarray | None = None, recent: list[tuple[int, int, float, float, int]] = (),
         heldout: Callable[[PPO], tuple] | None = None, heldout_every: int = 0, from_maze_0: bool = True,
+        entropy_target: float | None = None, ent_coef_floor: float = 0.0,
     ):  # fmt: skip
         super().__init__(update_threads)
+        self.entropy_target, self.ent_coef_floor = entropy_target, ent_coef_floor
         self.from_maze_0 = from_maze_0  # episodes begin at maze 0: their max checkpoint is Figure 11's
         self.rows, self.total, self.save_every, self.save = rows, total, save_every, save
         self.heldout, self.heldout_every, self.heldout_seconds = heldout, heldout_every, 0.0
@@ -223,6 +236,10 @@ class TrainingLog(PhaseTimer):
 
     def _after_update(self) -> None:
         self._record_update()
+        if self.entropy_target is not None:  # before the resume files: they carry the next update's bonus
+            entropy = -self.model.logger.name_to_value["train/entropy_loss"]
+            coef = adapted_ent_coef(self.model.ent_coef, entropy, self.entropy_target, self.ent_coef_floor)
+            self.model.ent_coef = coef
         if len(self.rows) % self.save_every == 0:  # after the update: a resumed run repeats no rollout
             self.save()
 
@@ -233,6 +250,7 @@ class TrainingLog(PhaseTimer):
             if key in logged:
                 value = -logged[key] if column == "entropy" else logged[key]
                 self.rows[-1][column] = float(f"{value:.4g}")
+        self.rows[-1]["ent_coef"] = float(f"{self.model.ent_coef:.4g}")
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals["rewards"], self.locals["dones"]
@@ -400,6 +418,7 @@ def run_agent(
             rows, params.total_timesteps, params.save_every, write_resume, progress, threads,
             returns=resumed.returns if resumed else None, recent=resumed.recent if resumed else (),
             heldout=heldout, heldout_every=params.heldout_every, from_maze_0=task.start == "first",
+            entropy_target=params.entropy_target, ent_coef_floor=params.ent_coef,
         )  # fmt: skip
         if resumed is not None:
             resumed.restore_random_streams()  # last: building the model and env drew from them
