@@ -21,10 +21,11 @@ from stages.agent.train import (
     make_env,
     make_ppo,
     run_agent,
-)  # fmt: skip
+)
 from stages.encoders import EncoderFileError
 from stages.params import AgentParams, ParamsError, PolicyParams, TaskParams, parse_params
 from stages.records import read_mazes
+from stages.runs import read_tsv
 from stages.task import MazeSequence
 from stages.task.rewards import REWARDS
 from stages.world.maze import OBJ_AGENT
@@ -364,13 +365,11 @@ def test_an_entropy_target_raises_the_bonus_each_update_the_entropy_is_below_it(
     # 5 nats is above any policy's entropy over 7 actions (ln 7 < 2): every update raises the bonus.
     params = TINY.model_copy(update=dict(total_timesteps=128, entropy_target=5.0))
     train(world, tmp_path, "tdc", params=params)
-    rows = curves(tmp_path / "tdc")
-    used = [float(r[rows[0].index("ent_coef")]) for r in rows[1:]]
-    assert used == [float(f"{TINY.ent_coef * ENTROPY_STEP**k:.4g}") for k in range(2)]
+    bonus = lambda out: [float(r["ent_coef"]) for r in read_tsv(out / "rep/curves.tsv")]  # noqa: E731
+    assert bonus(tmp_path / "tdc") == [float(f"{TINY.ent_coef * ENTROPY_STEP**k:.4g}") for k in range(2)]
     assert load_model(tmp_path / "tdc/model.zip").ent_coef == TINY.ent_coef * ENTROPY_STEP  # the last update's
     train(world, tmp_path / "off", "tdc", params=params.model_copy(update=dict(entropy_target=None)))
-    off = curves(tmp_path / "off/tdc")
-    assert [float(r[off[0].index("ent_coef")]) for r in off[1:]] == [TINY.ent_coef] * 2  # the recipe: constant
+    assert bonus(tmp_path / "off/tdc") == [TINY.ent_coef] * 2  # the recipe: constant
 
 
 @pytest.mark.parametrize("entropy_target", [None, 5.0], ids=["constant-bonus", "entropy-target"])

@@ -235,22 +235,20 @@ class TrainingLog(PhaseTimer):
             self._bar = tqdm(total=self.total, initial=self.num_timesteps, unit="step", unit_scale=True, smoothing=0.1)
 
     def _after_update(self) -> None:
-        self._record_update()
+        figures = self._record_update()
         if self.entropy_target is not None:  # before the resume files: they carry the next update's bonus
-            entropy = -self.model.logger.name_to_value["train/entropy_loss"]
-            coef = adapted_ent_coef(self.model.ent_coef, entropy, self.entropy_target, self.ent_coef_floor)
-            self.model.ent_coef = coef
+            bonus = adapted_ent_coef(self.model.ent_coef, figures["entropy"], self.entropy_target, self.ent_coef_floor)
+            self.model.ent_coef = bonus
         if len(self.rows) % self.save_every == 0:  # after the update: a resumed run repeats no rollout
             self.save()
 
-    def _record_update(self) -> None:
-        """The update's figures onto the row of the rollout it learned from."""
+    def _record_update(self) -> dict[str, float]:
+        """The update's figures onto the row of the rollout it learned from (4 digits); returns them unrounded."""
         logged = self.model.logger.name_to_value
-        for column, key in UPDATE_FIGURES.items():
-            if key in logged:
-                value = -logged[key] if column == "entropy" else logged[key]
-                self.rows[-1][column] = float(f"{value:.4g}")
+        figures = {c: -logged[k] if c == "entropy" else logged[k] for c, k in UPDATE_FIGURES.items() if k in logged}
+        self.rows[-1].update({c: float(f"{v:.4g}") for c, v in figures.items()})
         self.rows[-1]["ent_coef"] = float(f"{self.model.ent_coef:.4g}")
+        return figures
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals["rewards"], self.locals["dones"]
