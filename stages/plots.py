@@ -19,6 +19,12 @@ from stages.atomic import atomic_path
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
            "#bcbd22", "#17becf")  # fmt: skip
 BLUE, ORANGE, GREEN, RED = PALETTE[:4]
+#: matplotlib's tab20, for figures of more lines than PALETTE has colours (each pair: dark, then light).
+PALETTE_20 = ("#1f77b4", "#aec7e8", "#ff7f0e", "#ffbb78", "#2ca02c", "#98df8a", "#d62728", "#ff9896", "#9467bd",
+              "#c5b0d5", "#8c564b", "#c49c94", "#e377c2", "#f7b6d2", "#7f7f7f", "#c7c7c7", "#bcbd22", "#dbdb8d",
+              "#17becf", "#9edae5")  # fmt: skip
+#: More lines than this in every panel, the same in each: one legend beside the panels, not one on each.
+SHARED_LEGEND_LINES = 4
 WIDTH = 8.0  # inches at 100 dpi: 800 px, a README's column
 METADATA = {"Software": None}  # PNG text chunks: none (matplotlib would write its version)
 
@@ -63,6 +69,12 @@ def save(fig: Figure, path: Path) -> None:
         fig.savefig(tmp, format="png", metadata=METADATA)
 
 
+def palette(n: int) -> tuple[str, ...]:
+    """Colours for `n` lines: PALETTE, or PALETTE_20 when there are more lines than it has colours (it
+    repeats past 20)."""
+    return PALETTE if n <= len(PALETTE) else PALETTE_20
+
+
 def line_panels(
     path: Path, title: str, panels: list[Panel | tuple], x_label: str, x_max: float | None = None,
     log_x: bool = False,
@@ -70,8 +82,15 @@ def line_panels(
     """Panels stacked over one shared x axis (from 0, or log-scaled, to `x_max` or the largest x), one
     per `Panel` (or (y_label, lines) pair), each with its own y scale from 0."""
     panels = [Panel(*p) for p in panels]
+    names = [[s.label for s in p.lines if s.label] for p in panels]
+    widest = max(range(len(panels)), key=lambda i: len(names[i]))
+    shared = not any(p.references for p in panels) and len(names[widest]) > SHARED_LEGEND_LINES and all(
+        set(n) <= set(names[widest]) for n in names
+    )  # many lines, the same in each panel (or some of them): a legend on each would hide them
+    height = 0.6 + 2.4 * len(panels)
+    columns = -(-len(names[widest]) // int((height - 0.6) * 5)) if shared else 0  # ~5 small-font rows an inch
     with matplotlib.style.context("default"):
-        fig = new_figure(0.6 + 2.4 * len(panels))
+        fig = new_figure(height, WIDTH + 3.2 * columns)
         axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
         fig.suptitle(title)
         for ax, panel in zip(axes, panels):
@@ -89,8 +108,11 @@ def line_panels(
             ax.set_ylim(bottom=0)
             ax.grid(True, alpha=0.3)
             ax.tick_params(labelbottom=True)  # each panel's x values readable on it
-            if any(s.label for s in panel.lines) or panel.references:
+            if not shared and (any(s.label for s in panel.lines) or panel.references):
                 ax.legend(fontsize="small", loc="best")
+        if shared:
+            fig.legend(*axes[widest].get_legend_handles_labels(), loc="outside right center", fontsize="small",
+                       ncols=columns)  # fmt: skip
         if log_x:
             axes[-1].set_xscale("log")
         else:

@@ -20,7 +20,7 @@ from pathlib import Path
 from stages.agent.figure import curves_png
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
-from stages.plots import PALETTE, Figure, Series, line_panels
+from stages.plots import Figure, Series, line_panels, palette
 
 COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
@@ -68,6 +68,11 @@ def from_maze_0(agent: dict) -> bool:
     """Did the run's episodes begin at maze 0 (its agent metrics)? Only then is its training max
     checkpoint Figure 11's figure; under random starts it is an index from wherever an episode began."""
     return agent.get("task", {}).get("start", "first") == "first"
+
+
+def checkpoints_from_maze_0(agent: dict) -> bool:
+    """A run whose max checkpoint is drawn: from maze 0 and paid at checkpoints (sparse never is)."""
+    return from_maze_0(agent) and agent.get("reward") != "sparse"
 
 
 def agent_folder(run_folder: Path) -> Path:
@@ -216,11 +221,13 @@ def comparison_png(experiment: Path, path: Path) -> Figure:
     seeds = {k: sum((r["dataset"], r["reward"], r["variant"]) == k for r, _ in runs) for k in keys}
     varying = [i for i in range(3) if len({k[i] for k in keys}) > 1] or [2]  # the title says the rest
     name_of = {k: " ".join(str(k[i]) for i in varying) + f" ({seeds[k]} seed{'s' * (seeds[k] > 1)})" for k in keys}
-    colour = {k: PALETTE[i % len(PALETTE)] for i, k in enumerate(keys)}
+    colours = palette(len(keys))
+    colour = {k: colours[i % len(colours)] for i, k in enumerate(keys)}
 
     def lines(column):
-        """A line per variant that logged `column` (the max checkpoint only of runs from maze 0)."""
-        curves = curve_over_seeds(experiment, column, keep=from_maze_0 if column == "max_checkpoint" else None)
+        """A line per variant that logged `column` (the max checkpoint only of paid runs from maze 0)."""
+        keep = checkpoints_from_maze_0 if column == "max_checkpoint" else None
+        curves = curve_over_seeds(experiment, column, keep=keep)
         return [
             Series([(t, m) for t, m, _, _ in points], colour[k], [(t, lo, hi) for t, _, lo, hi in points], name_of[k])
             for k, points in sorted(curves.items())
@@ -235,15 +242,17 @@ def comparison_png(experiment: Path, path: Path) -> Figure:
         if drawn := lines(column):  # the last two only runs of later versions have
             panels.append((label, drawn))
     figure = line_panels(path, f"{name}: each variant, mean and range over its seeds", panels, "timesteps")
-    per_second = []
-    for i, (run, folder) in enumerate(runs):
+    per_second, labelled = [], set()
+    for run, folder in runs:
         agent = agent_folder(folder)
         curves = read_tsv(agent / "curves.tsv") or []
-        if from_maze_0(_read(agent / "metrics.json")):
+        if checkpoints_from_maze_0(_read(agent / "metrics.json")):
+            k = (run["dataset"], run["reward"], run["variant"])
             points = [(t, r["max_checkpoint"]) for r, t in zip(curves, wall_seconds(curves))]
-            per_second.append(Series(points, PALETTE[i % len(PALETTE)], label=f"{run['variant']} {run['seed']}"))
+            per_second.append(Series(points, colour[k], label="" if k in labelled else name_of[k]))
+            labelled.add(k)  # a variant's seeds share its colour and one legend entry
     if per_second:
-        title = f"{name}: each run (variant, seed) against its training seconds"
+        title = f"{name}: each run against its training seconds"
         line_panels(path.with_name(path.stem + "_seconds.png"), title, [("max checkpoint crossed", per_second)],
                     "training seconds")  # fmt: skip
     return figure

@@ -8,7 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from stages.plots import BLUE, ORANGE, Panel, Reference, Series, image_rows, line_panels, matrix_png, trajectories_png
+from stages.plots import (
+    BLUE, ORANGE, PALETTE, SHARED_LEGEND_LINES, Panel, Reference, Series, image_rows, line_panels, matrix_png, palette,
+    trajectories_png,
+)  # fmt: skip
 
 
 def readable(ax) -> bool:
@@ -82,3 +85,15 @@ def test_the_same_figure_is_the_same_bytes_in_another_process(tmp_path):
 @pytest.fixture(autouse=True)
 def _folders(tmp_path):
     (tmp_path / "a").mkdir()
+
+
+def test_many_lines_the_same_in_every_panel_share_one_legend_beside_the_panels(tmp_path):
+    n = SHARED_LEGEND_LINES + 8  # more variants than PALETTE has colours
+    colours = palette(n)
+    assert len(set(colours[:n])) == n and palette(len(PALETTE)) == PALETTE
+    lines = [Series([(0, i), (10, i + 1)], colours[i], label=f"variant {i}") for i in range(n)]
+    fig = line_panels(tmp_path / "many.png", "many", [("a", lines[1:]), ("b", lines)], "timesteps")
+    assert [ax.get_legend() for ax in fig.axes] == [None, None]
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == [s.label for s in lines]
+    few = line_panels(tmp_path / "few.png", "few", [("a", lines[:2]), ("b", lines[:1])], "timesteps")
+    assert not few.legends and all(ax.get_legend() for ax in few.axes)
