@@ -118,8 +118,8 @@ analysis:
 # linearly, "gradient clipping at 0.1" and 16 processes; the rest is the Atari recipe of
 # the PPO code it ran (ikostrikov/pytorch-a2c-ppo-acktr), whose clip parameter 0.1 is that
 # "clipping". The budget is cut (the paper: 6 M steps a run); its budget in one command,
-# with the raw goal that learns more there (README, Agents):
-#   dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none
+# with the raw goal and the entropy target that learn more there (README, Agents):
+#   dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none -S agent.entropy_target=0.3
 agent:
   datasets: [maze8_10k, maze16_10k]
   total_timesteps: 1000000

@@ -629,7 +629,8 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\n"
         + (
             "\n\n".join(budget_text)
-            or "_Not run: `dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none`._"
+            or "_Not run: `dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none "
+            "-S agent.entropy_target=0.3`._"
         ),
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
