@@ -70,9 +70,10 @@ def save(fig: Figure, path: Path) -> None:
 
 
 def palette(n: int) -> tuple[str, ...]:
-    """Colours for `n` lines: PALETTE, or PALETTE_20 when there are more lines than it has colours (it
-    repeats past 20)."""
-    return PALETTE if n <= len(PALETTE) else PALETTE_20
+    """`n` colours, one a line: PALETTE's, or PALETTE_20's when there are more lines than PALETTE has
+    (repeating past 20)."""
+    base = PALETTE if n <= len(PALETTE) else PALETTE_20
+    return tuple(base[i % len(base)] for i in range(n))
 
 
 def line_panels(
@@ -84,8 +85,10 @@ def line_panels(
     panels = [Panel(*p) for p in panels]
     names = [[s.label for s in p.lines if s.label] for p in panels]
     widest = max(range(len(panels)), key=lambda i: len(names[i]))
-    shared = not any(p.references for p in panels) and len(names[widest]) > SHARED_LEGEND_LINES and all(
-        set(n) <= set(names[widest]) for n in names
+    shared = (
+        not any(p.references for p in panels)
+        and len(names[widest]) > SHARED_LEGEND_LINES
+        and all(set(n) <= set(names[widest]) for n in names)
     )  # many lines, the same in each panel (or some of them): a legend on each would hide them
     height = 0.6 + 2.4 * len(panels)
     columns = -(-len(names[widest]) // int((height - 0.6) * 5)) if shared else 0  # ~5 small-font rows an inch

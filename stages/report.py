@@ -22,7 +22,7 @@ from stages.errors import run_cli
 from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
 from stages.params import Params, load_params
 from stages.paths import DatasetPaths
-from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Panel, Reference, Series, line_panels
+from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Panel, Reference, Series, line_panels, palette
 from stages.runs import curve_over_seeds, heldout_by_length, read_runs, read_tsv, summarise
 
 #: Each reward's label and colour: the baseline, then each encoder that pays (encoders/kinds.py).
@@ -549,10 +549,11 @@ def unseen_mazes(root: Path, out: Path) -> str:
         curves = {label: curve_over_seeds(experiment, column) for label, column in kinds}
         # One colour per run kind in both panels, named in the legend of the last panel it is drawn in.
         keys = sorted({key for by_key in curves.values() for key in by_key})
+        colour = dict(zip(keys, palette(len(keys))))
         last = {key: label for label, _ in kinds for key in curves[label]}
         for label, _ in kinds:
             lines = [
-                Series([(t, m) for t, m, _, _ in curves[label][key]], PALETTE[keys.index(key) % len(PALETTE)],
+                Series([(t, m) for t, m, _, _ in curves[label][key]], colour[key],
                        band=[(t, lo, hi) for t, _, lo, hi in curves[label][key]],
                        label=f"{key[0]} {key[1]} {key[2]}" if last[key] == label else "")
                 for key in keys if key in curves[label]

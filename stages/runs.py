@@ -221,8 +221,7 @@ def comparison_png(experiment: Path, path: Path) -> Figure:
     seeds = {k: sum((r["dataset"], r["reward"], r["variant"]) == k for r, _ in runs) for k in keys}
     varying = [i for i in range(3) if len({k[i] for k in keys}) > 1] or [2]  # the title says the rest
     name_of = {k: " ".join(str(k[i]) for i in varying) + f" ({seeds[k]} seed{'s' * (seeds[k] > 1)})" for k in keys}
-    colours = palette(len(keys))
-    colour = {k: colours[i % len(colours)] for i, k in enumerate(keys)}
+    colour = dict(zip(keys, palette(len(keys))))
 
     def lines(column):
         """A line per variant that logged `column` (the max checkpoint only of paid runs from maze 0)."""

@@ -9,7 +9,17 @@ import numpy as np
 import pytest
 
 from stages.plots import (
-    BLUE, ORANGE, PALETTE, SHARED_LEGEND_LINES, Panel, Reference, Series, image_rows, line_panels, matrix_png, palette,
+    BLUE,
+    ORANGE,
+    PALETTE,
+    SHARED_LEGEND_LINES,
+    Panel,
+    Reference,
+    Series,
+    image_rows,
+    line_panels,
+    matrix_png,
+    palette,
     trajectories_png,
 )  # fmt: skip
 

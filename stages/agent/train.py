@@ -237,8 +237,9 @@ class TrainingLog(PhaseTimer):
     def _after_update(self) -> None:
         figures = self._record_update()
         if self.entropy_target is not None:  # before the resume files: they carry the next update's bonus
-            bonus = adapted_ent_coef(self.model.ent_coef, figures["entropy"], self.entropy_target, self.ent_coef_floor)
-            self.model.ent_coef = bonus
+            self.model.ent_coef = adapted_ent_coef(
+                self.model.ent_coef, figures["entropy"], self.entropy_target, self.ent_coef_floor
+            )
         if len(self.rows) % self.save_every == 0:  # after the update: a resumed run repeats no rollout
             self.save()
 
