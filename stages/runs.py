@@ -96,7 +96,7 @@ def run_row(folder: Path) -> dict:
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}
-    figure11 = from_maze_0(agent)
+    figure11 = checkpoints_from_maze_0(agent)  # sparse logs -1: it has no checkpoints, so an empty cell
     row.update(
         timesteps=agent["timesteps"],
         max_checkpoint_best=agent["best"]["max_checkpoint"] if figure11 else None,

@@ -68,6 +68,18 @@ def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
     assert summarise(rows, "heldout_solved")[("tiny", "tdc", "default")][2] == 1
 
 
+def test_a_sparse_run_has_no_max_checkpoint_cell(tmp_path):
+    """The sparse agent is paid at maze goals only: its agent metrics' -1 is no figure, not a checkpoint."""
+    demos = write_demos(tmp_path, "demos", DATASET)
+    run = tmp_path / "exp/tiny/sparse/seed0"
+    run_agent("tiny", DATASET, "sparse", 4, TASK, AGENT, demos, None, run / "model.zip", run / "agent")
+    (run / "run.json").write_text(json.dumps({"dataset": "tiny", "reward": "sparse", "variant": "default",
+                                              "seed": 0, "encoder_md5": None}))  # fmt: skip
+    (row,) = collect(tmp_path / "exp")
+    assert json.loads((run / "agent/metrics.json").read_text())["best"]["max_checkpoint"] == -1
+    assert row["max_checkpoint_best"] is None and row["max_checkpoint_final"] is None
+
+
 def test_a_run_in_the_older_flat_layout_gives_the_same_row_and_curves(experiment, tmp_path):
     """The experiments from before run folders keep the agent's metrics beside run.json, not in agent/."""
     flat = tmp_path / "flat/tiny/tdc/seed0"
