@@ -117,12 +117,11 @@ analysis:
 # dataset x reward (sparse, vae, tdc). The paper's §4.2 gives GAE, lr 2.5e-4 decayed
 # linearly, "gradient clipping at 0.1" and 16 processes; the rest is the Atari recipe of
 # the PPO code it ran (ikostrikov/pytorch-a2c-ppo-acktr), whose clip parameter 0.1 is that
-# "clipping". The budget is cut (the paper: 6 M steps a run); its budget in one command,
-# with the raw goal and the entropy target that learn more there (README, Agents):
-#   dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none -S agent.entropy_target=0.3
+# "clipping". The budget is cut (the paper: 6 M steps a run); its budget (README, Agents):
+#   dvc exp run -S agent.total_timesteps=6000000
 agent:
   datasets: [maze8_10k, maze16_10k]
-  total_timesteps: 1000000
+  total_timesteps: 2000000
   n_envs: 16            # the paper's 16 processes
   n_steps: 128          # steps per env per rollout (recipe)
   n_epochs: 4           # recipe
@@ -130,7 +129,8 @@ agent:
   learning_rate: 2.5e-4 # the paper's, decayed linearly to 0
   clip_range: 0.1       # the paper's "gradient clipping at 0.1": the recipe's PPO clip
   ent_coef: 0.01        # recipe
-  entropy_target: null  # nats: the bonus rises (x1.05 an update, to 1) while the entropy is below it, back to ent_coef above
+  entropy_target: 0.3   # nats: the bonus rises (x1.05 an update, to 1) while the entropy is below it, back to ent_coef
+                        # above (null: the recipe's constant bonus)
   vf_coef: 0.5          # SB3's (the paper's PPO code: 1)
   truncation: bootstrap # a time-limit end bootstrapped from the value (the paper's code: terminal)
   max_grad_norm: 0.5    # recipe
@@ -143,8 +143,8 @@ agent:
     hidden: null        # the grid features; null = the net's own (patch, conv: 128; paper: 512)
     goal_input: concat  # the goal's features beside the grid's; gru: the goal sets a GRU cell's state (the paper)
     goal_features: 64   # (concat) the goal's width
-    goal_norm: unit     # the goal mean-centred and L2-normalised, as the paper's embedding network outputs it
-                        # (none: raw); unit learns more at this budget, raw at the paper's (README, Agents)
+    goal_norm: none     # the goal raw, as the encoder gives it; unit: mean-centred and L2-normalised, as the
+                        # paper's embedding network outputs it (README, Agents)
     view: grid          # the maze as it is (the paper); egocentric: turned and centred on the agent
     net_arch: [64]      # SB3's policy and value heads
     action_floor: 0.0   # ε: the policy is (1 − ε)·softmax + ε/A, every action kept at ε/A at least (0: SB3's)

@@ -40,7 +40,7 @@ PAPER_BUDGET_RUNS = {
     "paper_budget_today": "today's default encoders and policy network",
 }
 #: Committed grids over seeds (folders of EXPERIMENTS, a run folder each with its run.json), by budget.
-SEED_GRIDS = {"default": "default_seeds", "paper": "paper_budget_seeds"}
+SEED_GRIDS = {"default": "default_2m_seeds", "paper": "paper_budget_seeds"}
 
 
 def load(path: Path) -> dict | None:
@@ -246,6 +246,16 @@ def agent_datasets(params: Params, grids=(8, 16)) -> list[str]:
     return [d for d in params.agent.datasets if d in params.datasets and params.datasets[d].grid_size in grids]
 
 
+def stale_runs(runs: dict, total_timesteps: int) -> str:
+    """A sentence when the pipeline's agent runs (`agent_runs`) were trained for another budget than
+    params.yaml's (a default changed since `dvc repro` made them); "" otherwise."""
+    steps = sorted({m["timesteps"] for by_reward in runs.values() for m, _ in by_reward.values() if m})
+    if all(total_timesteps <= s < total_timesteps * 1.01 + 4096 for s in steps):  # PPO ends at a whole rollout
+        return ""
+    return (f" **The committed runs below were trained for {', '.join(f'{s:,}' for s in steps)} steps: they "
+            "predate params.yaml's agent defaults, and `dvc repro` reruns them.**")
+
+
 def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) -> str:
     """Figures 8, 9, 11 (and 10 for checkpoints every 8) and the table, for one set of runs (`agent_runs`)."""
 
@@ -258,10 +268,11 @@ def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) 
 
 
 def variant_curves(curves: dict[tuple, list[tuple]], dataset: str, variant: str) -> dict[str, list[tuple]]:
-    """reward → curve of one dataset's `variant` in `curve_over_seeds`' output, with the sparse runs of any
-    variant (the embedding options do not touch them)."""
-    return {key[1]: points for key, points in curves.items()
-            if key[0] == dataset and (key[2] == variant or key[1] == "sparse")}  # fmt: skip
+    """reward → curve of one dataset's `variant` in `curve_over_seeds`' output; a grid whose sparse runs have
+    no such variant (the goal options do not touch them) gets its sparse runs of another."""
+    ours = {key[1]: points for key, points in curves.items() if key[0] == dataset and key[2] == variant}
+    sparse = [points for key, points in curves.items() if key[:2] == (dataset, "sparse")]
+    return ours if "sparse" in ours or not sparse else {**ours, "sparse": sparse[0]}
 
 
 def seeds_section(params: Params, root: Path, out: Path, name: str) -> str:
@@ -625,13 +636,12 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "## Table 2: embedding distance against temporal distance (test mazes)\n\n" + t2_text,
         f"## Figures 8, 9 and 11: agents at the default budget\n\n{a.total_timesteps:,} steps a run, "
         f"checkpoints every {params.checkpoint_every}, τ = {params.task.tau:g}, time limit {params.task.time_limit}."
-        "\n\n" + default,
+        + stale_runs(runs, a.total_timesteps) + "\n\n" + default,
         "## Figure 10: 16×16, checkpoints every 8\n\n" + figure10(params, root, fig_dir),
         f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\n"
         + (
             "\n\n".join(budget_text)
-            or "_Not run: `dvc exp run -S agent.total_timesteps=6000000 -S agent.policy.goal_norm=none "
-            "-S agent.entropy_target=0.3`._"
+            or "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"
         ),
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"

@@ -10,7 +10,15 @@ from stages.agent.train import agent_metrics, write_curves
 from stages.atomic import write_json
 from stages.paper import TABLE1
 from stages.params import load_params
-from stages.report import EXPERIMENTS, FIGURE10, SEED_GRIDS, run_report, seed_grid_reading, variant_curves
+from stages.report import (
+    EXPERIMENTS,
+    FIGURE10,
+    SEED_GRIDS,
+    run_report,
+    seed_grid_reading,
+    stale_runs,
+    variant_curves,
+)
 
 
 def test_with_nothing_built_every_section_says_so_and_prints_the_papers_numbers(tmp_path):
@@ -90,6 +98,17 @@ def test_a_grid_with_two_variants_gets_a_set_of_figures_each_with_the_sparse_run
               ("maze16_10k", "sparse", "paper"): [3], ("maze8_10k", "tdc", "raw_goal"): [4]}  # fmt: skip
     assert variant_curves(curves, "maze16_10k", "raw_goal") == {"tdc": [2], "sparse": [3]}
     assert variant_curves(curves, "maze16_10k", "paper") == {"tdc": [1], "sparse": [3]}
+    curves[("maze16_10k", "sparse", "raw_goal")] = [5]  # a sparse run of the variant's own settings: that one
+    assert variant_curves(curves, "maze16_10k", "raw_goal") == {"tdc": [2], "sparse": [5]}
+    assert variant_curves(curves, "maze16_10k", "paper") == {"tdc": [1], "sparse": [3]}
+
+
+def test_the_default_budget_says_when_its_committed_runs_were_trained_for_another_budget():
+    runs = {"maze8_10k": {"tdc": ({"timesteps": 1_001_472}, []), "vae": (None, None)}}
+    assert stale_runs(runs, 1_000_000) == ""  # PPO stops at the end of the rollout that passes the budget
+    assert stale_runs({}, 2_000_000) == ""  # nothing run: the section says so itself
+    said = stale_runs(runs, 2_000_000)
+    assert "1,001,472 steps" in said and "dvc repro" in said
 
 
 def test_the_reading_of_a_seed_grid_compares_the_tdc_with_the_vae_seed_by_seed():
