@@ -20,7 +20,7 @@ from stages.atomic import atomic_path, write_json
 from stages.encoders.kinds import KINDS, PAYING
 from stages.errors import run_cli
 from stages.paper import AGENTS, BUDGET, FIGURE7, TABLE1, TABLE2
-from stages.params import Params, load_params
+from stages.params import AgentParams, Params, load_params
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, PALETTE, Panel, Reference, Series, line_panels, palette
 from stages.runs import curve_over_seeds, heldout_by_length, read_runs, read_tsv, summarise
@@ -246,14 +246,17 @@ def agent_datasets(params: Params, grids=(8, 16)) -> list[str]:
     return [d for d in params.agent.datasets if d in params.datasets and params.datasets[d].grid_size in grids]
 
 
-def stale_runs(runs: dict, total_timesteps: int) -> str:
+def stale_runs(runs: dict, agent: AgentParams) -> str:
     """A sentence when the pipeline's agent runs (`agent_runs`) were trained for another budget than
     params.yaml's (a default changed since `dvc repro` made them); "" otherwise."""
     steps = sorted({m["timesteps"] for by_reward in runs.values() for m, _ in by_reward.values() if m})
-    if all(total_timesteps <= s < total_timesteps * 1.01 + 4096 for s in steps):  # PPO ends at a whole rollout
+    rollout = agent.n_envs * agent.n_steps  # PPO stops at the end of the rollout that passes the budget
+    if all(agent.total_timesteps <= s < agent.total_timesteps + rollout for s in steps):
         return ""
-    return (f" **The committed runs below were trained for {', '.join(f'{s:,}' for s in steps)} steps: they "
-            "predate params.yaml's agent defaults, and `dvc repro` reruns them.**")
+    return (
+        f" **The committed runs below were trained for {', '.join(f'{s:,}' for s in steps)} steps: they "
+        "predate params.yaml's agent defaults, and `dvc repro` reruns them.**"
+    )
 
 
 def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) -> str:
@@ -636,13 +639,12 @@ def run_report(params: Params, root: Path = Path("."), out_md: Path | None = Non
         "## Table 2: embedding distance against temporal distance (test mazes)\n\n" + t2_text,
         f"## Figures 8, 9 and 11: agents at the default budget\n\n{a.total_timesteps:,} steps a run, "
         f"checkpoints every {params.checkpoint_every}, τ = {params.task.tau:g}, time limit {params.task.time_limit}."
-        + stale_runs(runs, a.total_timesteps) + "\n\n" + default,
+        + stale_runs(runs, a)
+        + "\n\n"
+        + default,
         "## Figure 10: 16×16, checkpoints every 8\n\n" + figure10(params, root, fig_dir),
         f"## Agents at the paper's budget ({BUDGET['agent_timesteps']:,} steps)\n\n"
-        + (
-            "\n\n".join(budget_text)
-            or "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"
-        ),
+        + ("\n\n".join(budget_text) or "_Not run: `dvc exp run -S agent.total_timesteps=6000000`._"),
         "## Evaluation: the trained agents rolled out\n\nDeterministic actions (held-out: also sampled, mean ± std "
         "over seeds); `train` is the training sequence from maze 0, `held-out` each test-split maze on its own.\n\n"
         + eval_text,

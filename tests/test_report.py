@@ -104,10 +104,11 @@ def test_a_grid_with_two_variants_gets_a_set_of_figures_each_with_the_sparse_run
 
 
 def test_the_default_budget_says_when_its_committed_runs_were_trained_for_another_budget():
+    agent = load_params("params.yaml").agent.model_copy(update=dict(total_timesteps=1_000_000))
     runs = {"maze8_10k": {"tdc": ({"timesteps": 1_001_472}, []), "vae": (None, None)}}
-    assert stale_runs(runs, 1_000_000) == ""  # PPO stops at the end of the rollout that passes the budget
-    assert stale_runs({}, 2_000_000) == ""  # nothing run: the section says so itself
-    said = stale_runs(runs, 2_000_000)
+    assert stale_runs(runs, agent) == ""  # PPO stops at the end of the rollout that passes the budget
+    assert stale_runs({}, agent) == ""  # nothing run: the section says so itself
+    said = stale_runs(runs, agent.model_copy(update=dict(total_timesteps=2_000_000)))
     assert "1,001,472 steps" in said and "dvc repro" in said
 
 
