@@ -21,7 +21,7 @@ from stages.plots import (
     matrix_png,
     palette,
     trajectories_png,
-)  # fmt: skip
+)
 
 
 def readable(ax) -> bool:
