@@ -66,15 +66,20 @@ def commit() -> str | None:
     return sha.strip() + ("+changes" if dirty.strip() else "")
 
 
-def machine() -> str:
-    """The CPU a run's timings come from, and whether it has bf16 units."""
+def machine(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU a run's timings come from, and whether it has bf16 units. Family and model go with the name:
+    two machines both called "AMD EPYC" here ran the same agent ~3× apart."""
     model = platform.processor() or platform.machine()
     try:
-        names = [line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                 if line.startswith("model name")]  # fmt: skip
-        model = f"{len(names)} × {names[0]}" if names else model
+        fields = [[part.strip() for part in line.split(":", 1)]
+                  for line in cpuinfo.read_text().splitlines() if ":" in line]  # fmt: skip
     except OSError:
-        pass
+        fields = []
+    names = [value for key, value in fields if key == "model name"]
+    if names:
+        first = dict(reversed(fields))  # the first CPU's fields
+        core = f" (family {first['cpu family']}, model {first['model']})" if "cpu family" in first else ""
+        model = f"{len(names)} × {names[0]}{core}"
     return f"{model}, {'bf16 units' if cpu_has_bf16() else 'no bf16 units'}"
 
 

@@ -9,7 +9,7 @@ import yaml
 from tiny import AGENT, DATASET, tiny_params, write_demos, write_encoder
 
 from stages.params import ParamsError
-from stages.probe import apply_overrides, run_probe, variant_of
+from stages.probe import apply_overrides, machine, run_probe, variant_of
 from stages.runs import run_row
 
 
@@ -79,3 +79,12 @@ def test_overrides_and_variants():
     assert raw == {"agent": {"seed": 2, "policy": {"view": "egocentric"}}}
     assert apply_overrides(raw, ["agent.policy.hidden=32"]) == {"agent.policy.hidden": 32}  # a key params.yaml lacks
     assert variant_of(Path("x/egocentric_action_seed12")) == "egocentric_action" and variant_of(Path("a_b")) == "a_b"
+
+
+def test_the_machine_names_the_cpu_family_and_model(tmp_path):
+    cpu = "processor\t: {}\nvendor_id\t: AuthenticAMD\ncpu family\t: 23\nmodel\t\t: 1\nmodel name\t: AMD EPYC\n\n"
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text(cpu.format(0) + cpu.format(1))
+    assert machine(cpuinfo).startswith("2 × AMD EPYC (family 23, model 1), ")
+    cpuinfo.write_text("processor\t: 0\nmodel name\t: Some CPU\n")  # no family line (not x86): the name alone
+    assert machine(cpuinfo).startswith("1 × Some CPU, ")
