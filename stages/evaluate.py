@@ -16,7 +16,9 @@ per seed of `evaluate.seeds` with actions sampled from it:
 Writes `reports/eval/<dataset>/<reward>/{metrics.json, agent.gif}` and
 `data/eval/<dataset>/<reward>/rollouts.mcap` (every episode, topics /agent/frame and
 /agent/image: stages/records.py; each intermediate maze's goal frame too, `observed: false`, which
-the env replaces by the next maze's start in what the policy sees). `--model` and `--out` evaluate
+the env replaces by the next maze's start in what the policy sees). metrics.json also says where the
+deterministic agent's steps beyond the expert's go on the training mazes it solved (`train_extra_steps`:
+its actions and the expert's by kind, mazes by extra steps). `--model` and `--out` evaluate
 a model from elsewhere (e.g. an experiment's) into a folder of its own.
 """
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import io
 import time
+from collections import Counter
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -46,6 +49,7 @@ from stages.agent.rollout import (
     run_figures,
     sequences_condition,
 )
+from stages.agent.stall import ACTIONS
 from stages.atomic import atomic_path, write_json
 from stages.errors import run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
@@ -118,6 +122,27 @@ def heldout_by_length(episodes: list[Episode], conditions: list[Condition]) -> d
         quartiles.append({"expert_actions": [group[0]["expert_actions"], group[-1]["expert_actions"]],
                           "mazes": len(group), "solved": sum(m["solved"] for m in group)})  # fmt: skip
     return {"by_quartile": quartiles, "mazes": mazes}
+
+
+def extra_steps(episodes: list[Episode], condition: Condition) -> dict:
+    """Where the deterministic agent's steps beyond the expert's go, over the mazes it solved: its actions
+    and the expert's by kind, and the mazes by their extra steps, 0, 1, 2, … (the steps target's evidence:
+    three turns for the expert's one, or a detour)."""
+    agent, expert, extra = Counter(), Counter(), Counter()
+    for e in episodes:
+        if e.seed >= 0:
+            continue
+        video, f = condition.videos[e.env], e.frames
+        for k in range(e.solved):
+            own = f["action"][(f["seq_maze"] == k) & (f["action"] >= 0)]
+            maze = f["maze"][f["seq_maze"] == k][0]
+            demo = video.action[(video.maze_id == maze) & (video.action >= 0)]
+            agent.update(ACTIONS[a] for a in own)
+            expert.update(ACTIONS[a] for a in demo)
+            extra[len(own) - len(demo)] += 1
+    by_kind = lambda counts: {a: counts[a] for a in ACTIONS if counts[a]}  # noqa: E731
+    return {"mazes": sum(extra.values()), "agent_actions": by_kind(agent), "expert_actions": by_kind(expert),
+            "mazes_by_extra_steps": [extra[k] for k in range(max(extra, default=-1) + 1)]}  # fmt: skip
 
 
 def heading_cells(cond: Condition, e: int, checkpoint: np.ndarray, maze_rows: np.ndarray) -> np.ndarray:
@@ -236,6 +261,7 @@ def run_evaluate(
         "model_timesteps": int(model.num_timesteps),
         **{name: condition_metrics(eps, reward == "sparse") for name, eps in episodes.items()},
         "heldout_by_length": heldout_by_length(episodes["heldout"], conditions),
+        "train_extra_steps": extra_steps(episodes["train"], next(c for c in conditions if c.name == "train")),
         "heldout_seen_by_encoders": seen,
         "paper": paper.AGENTS.get((dataset.grid_size, checkpoint_every, reward)),
         "frames": frames,

@@ -8,6 +8,7 @@ import pytest
 from mcap.reader import make_reader
 from tiny import AGENT, DATASET, TASK, write_demos, write_encoder
 
+from stages.agent.rollout import Episode
 from stages.agent.train import run_agent
 from stages.evaluate import (
     CONDITIONS,
@@ -16,6 +17,7 @@ from stages.evaluate import (
     build_conditions,
     condition_metrics,
     evaluate_agent,
+    extra_steps,
     run_evaluate,
 )
 from stages.params import EvaluateParams, PairsParams
@@ -63,6 +65,10 @@ def test_a_tiny_agent_writes_every_metric_and_its_files(world, tmp_path, reward)
     assert len(lengths) == 3 and lengths == sorted(lengths)
     assert sum(q["solved"] for q in by_length["by_quartile"]) == m["heldout"]["deterministic"]["mazes_solved"]
     assert sum(q["mazes"] for q in by_length["by_quartile"]) == 3
+    extra, train = m["train_extra_steps"], m["train"]["deterministic"]
+    assert extra["mazes"] == train["mazes_solved"] == sum(extra["mazes_by_extra_steps"])
+    surplus = sum(extra["agent_actions"].values()) - sum(extra["expert_actions"].values())
+    assert surplus == sum(k * n for k, n in enumerate(extra["mazes_by_extra_steps"]))
     for c in CONDITIONS:
         assert set(m[c]["deterministic"]) == set(FIGURES)
         assert m[c]["sampled"]["seeds"] == 2 and set(m[c]["sampled"]) == {"seeds", *FIGURES}
@@ -113,6 +119,7 @@ def test_the_experts_own_actions_solve_every_maze_in_its_expert_length(world):
         for run in (m["deterministic"], {k: v["mean"] for k, v in m["sampled"].items() if k != "seeds"}):
             assert run["solved_fraction"] == 1.0 and run["steps_ratio_to_expert"] == 1.0
             assert run["checkpoint_fraction"] == 1.0
+    assert extra_steps(episodes["train"], conditions[0])["mazes_by_extra_steps"] == [6]
     # The held-out mazes come from the test split (the last 10 % of the video), none of them too short to pay.
     heldout = conditions[1].mazes
     assert [int(r.source_maze.iloc[0]) for r in heldout] == conditions[2].mazes[0].source_maze.tolist()
@@ -167,3 +174,20 @@ def test_a_model_of_another_grid_reward_or_spacing_fails_naming_the_file(world, 
         evaluate(world, tmp_path, "tdc", checkpoint_every=8)
     with pytest.raises(FileNotFoundError, match="no agent model"):
         evaluate(world, tmp_path, "tdc", model_path=tmp_path / "none.zip")
+
+
+def test_extra_steps_counts_three_turns_for_the_experts_one(world):
+    """A hand-made episode: the expert's actions with its first right turn made three left turns."""
+    demos, encoders, _ = world
+    cond = build_conditions(DATASET, "tdc", 4, TASK, PAIRS, EVAL, demos, encoders["tdc"])[0][0]
+    video = cond.videos[0]
+    maze = next(m for m in np.unique(video.maze_id) if (video.action[video.maze_id == m] == 1).any())
+    demo = video.action[(video.maze_id == maze) & (video.action >= 0)]
+    turn = int(np.flatnonzero(demo == 1)[0])
+    own = np.concatenate([demo[:turn], [0, 0, 0], demo[turn + 1 :], [-1]])  # -1: the goal frame's
+    frames = {"seq_maze": np.zeros(len(own), int), "maze": np.full(len(own), maze), "action": own}
+    episode = Episode("train", -1, 0, [len(own) - 1], 0, 1, np.array([len(demo)]), frames)
+    out = extra_steps([episode], cond)
+    assert out["mazes"] == 1 and out["mazes_by_extra_steps"] == [0, 0, 1]
+    assert out["agent_actions"]["left"] == out["expert_actions"].get("left", 0) + 3
+    assert out["agent_actions"].get("right", 0) == out["expert_actions"]["right"] - 1
