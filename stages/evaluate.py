@@ -49,13 +49,13 @@ from stages.agent.rollout import (
     run_figures,
     sequences_condition,
 )
-from stages.agent.stall import ACTIONS
 from stages.atomic import atomic_path, write_json
 from stages.errors import run_cli
 from stages.params import DatasetParams, EvaluateParams, PairsParams, TaskParams, load_params
 from stages.paths import DatasetPaths
 from stages.records import ROLLOUT, Frames, read_frames, read_mazes, write_mcap
 from stages.task.rewards import reward_encoder, reward_parser
+from stages.world.batched import ACTION_NAMES
 from stages.world.maze import read_pose
 from stages.world.render import png, render_frames
 
@@ -137,10 +137,10 @@ def extra_steps(episodes: list[Episode], condition: Condition) -> dict:
             own = f["action"][(f["seq_maze"] == k) & (f["action"] >= 0)]
             maze = f["maze"][f["seq_maze"] == k][0]
             demo = video.action[(video.maze_id == maze) & (video.action >= 0)]
-            agent.update(ACTIONS[a] for a in own)
-            expert.update(ACTIONS[a] for a in demo)
+            agent.update(ACTION_NAMES[a] for a in own)
+            expert.update(ACTION_NAMES[a] for a in demo)
             extra[len(own) - len(demo)] += 1
-    by_kind = lambda counts: {a: counts[a] for a in ACTIONS if counts[a]}  # noqa: E731
+    by_kind = lambda counts: {a: counts[a] for a in ACTION_NAMES if counts[a]}  # noqa: E731
     return {"mazes": sum(extra.values()), "agent_actions": by_kind(agent), "expert_actions": by_kind(expert),
             "mazes_by_extra_steps": [extra[k] for k in range(max(extra, default=-1) + 1)]}  # fmt: skip
 

@@ -31,9 +31,8 @@ from stages.paths import DatasetPaths
 from stages.records import read_frames, read_mazes
 from stages.task import MazeSequenceEnv
 from stages.task.rewards import reward_encoder, reward_parser
+from stages.world.batched import ACTION_NAMES
 from stages.world.maze import OBJ_AGENT
-
-ACTIONS = ("left", "right", "forward", "pickup", "drop", "toggle", "done")  # minigrid's, in its numbers' order
 
 
 def policy_readout(model: PPO, obs: dict) -> tuple[np.ndarray, float]:
@@ -152,7 +151,7 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
     ahead = lookahead(model, env, gamma)
     heading = int(env.pointer[0]) if env._embedding and env.pointer[0] < env.seq.num_checkpoints else None
     expert = expert_action(world, video, at_frame)
-    named = lambda v: {ACTIONS[w]: float(f"{v[a]:.3g}") for a, w in enumerate(world)}  # noqa: E731
+    named = lambda v: {ACTION_NAMES[w]: float(f"{v[a]:.3g}") for a, w in enumerate(world)}  # noqa: E731
     out = {
         "mazes_solved": run["solved"], "last_checkpoint_paid": run["paid"],
         "checkpoints": int(env.seq.num_checkpoints), "episode_end": run["end"], "episode_steps": steps,
@@ -165,7 +164,8 @@ def diagnose(model: PPO, cond: Condition, gamma: float, max_steps: int = 100_000
         },
         "divergence": {
             "step": at_step, "steps_on_path": at_step - stretch_start, "video_frame": int(at_frame),
-            "pose": pose(at_obs["grid"][0]), "expert_action": ACTIONS[world[expert]] if expert is not None else None,
+            "pose": pose(at_obs["grid"][0]),
+            "expert_action": ACTION_NAMES[world[expert]] if expert is not None else None,
             "policy": named(probs), "entropy": round(float(-(probs * np.log(np.maximum(probs, 1e-30))).sum()), 4),
             "value": round(value, 6), "lookahead": named(ahead),
         },

@@ -69,7 +69,8 @@ from stages.world.maze import (
     check_rooms,
 )
 
-NUM_ACTIONS = 7  # minigrid's Actions: left, right, forward, pickup, drop, toggle, done
+ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")  # minigrid's Actions, in order
+NUM_ACTIONS = len(ACTION_NAMES)
 LEFT, RIGHT, FORWARD, TOGGLE = 0, 1, 2, 5
 #: `task.actions` → the world's actions a policy chooses from, in the policy's order: all seven, or the
 #: four that change a maze (the paper's moves and door actions; pickup, drop and done do nothing here).
