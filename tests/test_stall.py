@@ -7,10 +7,11 @@ from tiny import AGENT, DATASET, TASK, write_demos, write_encoder
 
 from stages.agent.model_file import load_model
 from stages.agent.rollout import sequences_condition
-from stages.agent.stall import ACTIONS, assisted, diagnose, lookahead, policy_readout, summary
+from stages.agent.stall import assisted, diagnose, lookahead, policy_readout, summary
 from stages.agent.train import run_agent
 from stages.records import read_frames, read_mazes
 from stages.task.rewards import reward_encoder
+from stages.world.batched import ACTION_NAMES
 from stages.world.maze import OBJ_AGENT
 
 
@@ -36,15 +37,15 @@ def test_the_readout_agrees_with_the_episode_and_the_video(tiny):
     if d["episode_end"] == "time limit":  # the stall is what the time limit cut off
         assert s["steps"] == TASK.time_limit
     assert s["from_step"] <= v["step"] <= d["episode_steps"] and v["steps_on_path"] == v["step"] - s["from_step"]
-    assert set(v["policy"]) == set(v["lookahead"]) == set(ACTIONS)
-    assert abs(sum(v["policy"].values()) - 1) < 1e-2 and 0 <= v["entropy"] <= np.log(len(ACTIONS)) + 1e-6
+    assert set(v["policy"]) == set(v["lookahead"]) == set(ACTION_NAMES)
+    assert abs(sum(v["policy"].values()) - 1) < 1e-2 and 0 <= v["entropy"] <= np.log(len(ACTION_NAMES)) + 1e-6
     # The divergence is on the video: the agent stands where its frame shows it, and takes another action.
     video = cond.videos[0]
     x, y, direction = v["pose"]
     grid = video.obs[v["video_frame"]]
     assert grid[x, y, 0] == OBJ_AGENT and grid[x, y, 2] == direction
     action = int(video.action[v["video_frame"]])
-    assert v["expert_action"] == (ACTIONS[action] if action >= 0 else None)
+    assert v["expert_action"] == (ACTION_NAMES[action] if action >= 0 else None)
     if action >= 0 and v["step"] < d["episode_steps"]:
         assert max(v["policy"], key=v["policy"].get) != v["expert_action"]
     assert summary(d).startswith(f"solved {d['mazes_solved']} mazes")
@@ -63,7 +64,7 @@ def test_the_lookahead_is_reward_plus_discounted_value_and_keeps_the_state(tiny)
     ahead = lookahead(model, env, gamma=0.5)
     after = env.get_state()
     assert all(np.array_equal(before[k], after[k]) for k in before)
-    for a in range(len(ACTIONS)):
+    for a in range(len(ACTION_NAMES)):
         env.set_state(before)
         nxt, reward, terminated, _, _ = env.step(np.array([a]))
         expected = float(reward[0]) + (0.0 if terminated[0] else 0.5 * policy_readout(model, nxt)[1])
