@@ -126,8 +126,8 @@ def heldout_by_length(episodes: list[Episode], conditions: list[Condition]) -> d
 
 def extra_steps(episodes: list[Episode], condition: Condition) -> dict:
     """Where the deterministic agent's steps beyond the expert's go, over the mazes it solved: its actions
-    and the expert's by kind, and the mazes by their extra steps, 0, 1, 2, … (the steps target's evidence:
-    three turns for the expert's one, or a detour)."""
+    and the expert's by kind, and the mazes by their extra steps, 0, 1, 2, … (why its steps per maze exceed
+    the expert's: three turns for one, or a detour)."""
     agent, expert, extra = Counter(), Counter(), Counter()
     for e in episodes:
         if e.seed >= 0:
