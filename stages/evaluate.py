@@ -134,8 +134,8 @@ def extra_steps(episodes: list[Episode], condition: Condition) -> dict:
             continue
         video, f = condition.videos[e.env], e.frames
         for k in range(e.solved):
-            own = f["action"][(f["seq_maze"] == k) & (f["action"] >= 0)]
-            maze = f["maze"][f["seq_maze"] == k][0]
+            in_maze = f["seq_maze"] == k
+            own, maze = f["action"][in_maze & (f["action"] >= 0)], f["maze"][in_maze][0]
             demo = video.action[(video.maze_id == maze) & (video.action >= 0)]
             agent.update(ACTION_NAMES[a] for a in own)
             expert.update(ACTION_NAMES[a] for a in demo)
