@@ -1,7 +1,8 @@
 """The whole pipeline as its users run it, on tiny params, in a fresh git repository: `dvc repro`,
 a second `dvc repro` that runs nothing, `dvc exp run -S checkpoint_every=8` rerunning only what
 depends on it, `dvc metrics diff` showing the change, and `dvc push` / `dvc pull` through a local
-remote restoring a deleted output byte for byte. The slowest test (about a minute)."""
+remote restoring a deleted output byte for byte. The suite's slowest test by far: some 60 stage processes, each
+a fresh Python that imports torch."""
 
 import csv
 import hashlib
