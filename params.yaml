@@ -34,7 +34,8 @@ task:
   tau_fraction: null  # or tau = this x the encoder's median distance between consecutive frames
   embedding_norm: none # unit: compare mean-centred, L2-normalised embeddings (the paper's code); none: raw
   window: 1           # any of the next `window` checkpoints pays (1: in order, the paper's)
-  start: first        # episodes begin at maze 0 (the paper's); random: at a train-split maze drawn per episode
+  start: first        # episodes begin at maze 0 (the paper's); random: at a train-split maze drawn per episode;
+                      # frontier: at a maze drawn from 0 to the furthest the env has entered
   shaping: 0.0        # potential-based shaping gamma*Phi(s') - Phi(s), Phi = -||phi(s) - phi(goal)|| (0: off)
   observe_state: false # the policy also sees phi(s), its own state's embedding
   observe_action: false # the policy also sees its previous action (none on a maze's first step)

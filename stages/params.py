@@ -130,8 +130,10 @@ class TaskParams(Section):
         "none", description="unit: compare embeddings mean-centred and L2-normalised (the paper's code); none: raw"
     )
     window: int = Field(1, ge=1, le=1000, description="any of the next `window` checkpoints pays (the paper: 1)")
-    start: Literal["first", "random"] = Field(
-        "first", description="where episodes begin: maze 0 (the paper) or a maze drawn from the train split"
+    start: Literal["first", "random", "frontier"] = Field(
+        "first",
+        description="where episodes begin: maze 0 (the paper), a maze drawn from the train split, or (frontier) "
+        "one drawn from maze 0 to the furthest the env has entered",
     )
     shaping: float = Field(
         0.0, ge=0.0, le=100.0, description="potential-based shaping γΦ(s′) − Φ(s), Φ = −‖φ(s) − φ(goal)‖ (0: off)"

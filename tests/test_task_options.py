@@ -1,7 +1,7 @@
-"""The task's options beyond the paper's rule (issue 23): random starts within the train split, the
-soft-order window, τ from the embedding's step scale, unit embeddings, potential-based shaping, the
-agent's own φ(s) and its previous action in the observation, the held-out curve the agent stage logs;
-and the maze action set."""
+"""The task's options beyond the paper's rule (issue 23): random starts within the train split, frontier
+starts (issue 22), the soft-order window, τ from the embedding's step scale, unit embeddings,
+potential-based shaping, the agent's own φ(s) and its previous action in the observation, the held-out
+curve the agent stage logs; and the maze action set."""
 
 import numpy as np
 import pytest
@@ -13,8 +13,8 @@ from stages.agent.train import HeldoutCheck, make_env, run_agent, training_mazes
 from stages.params import AgentParams, PairsParams, ParamsError, PolicyParams, TaskParams
 from stages.records import read_mazes, split_ranges
 from stages.task import MazeSequence, MazeSequenceEnv
-from stages.task.rule import matched, start_maze
-from stages.world.batched import ACTION_SETS, TOGGLE
+from stages.task.rule import FRONTIER, matched, start_maze
+from stages.world.batched import ACTION_NAMES, ACTION_SETS, TOGGLE
 
 #: A split of the tiny 8×8 demos' 6 mazes that leaves test mazes: 3 train, 1 val, 2 test.
 PAIRS = PairsParams(fractions={"train": 0.5, "val": 0.2, "test": 0.3})
@@ -22,6 +22,7 @@ TINY = AgentParams(
     datasets=["tiny8"], total_timesteps=128, n_envs=2, n_steps=32, n_minibatches=2, n_epochs=1, save_every=1,
     heldout_every=1, heldout_mazes=2, policy=PolicyParams(channels=[4, 8], hidden=16, goal_features=8, net_arch=[16]),
 )  # fmt: skip
+DONE = ACTION_NAMES.index("done")  # minigrid's no-op
 
 
 def exact(frames):
@@ -68,6 +69,43 @@ def test_random_starts_train_on_the_train_split_alone(tiny8):
     again = make_env(ds, "tdc", 4, task, 4, demos, encoder, pairs=PAIRS).env
     again.reset(seed=5)
     np.testing.assert_array_equal(again.maze, first)  # the seed decides the draws
+
+
+def test_frontier_starts_draw_from_maze_0_to_the_furthest_maze_entered(demos_dirs):
+    ds, demos = demos_dirs[8]
+    mazes = read_mazes(demos / "mazes.parquet")
+    walk = int((mazes.prefix_length + mazes.expert_length).max())  # no maze's video takes longer
+    task = TaskParams(start="frontier", time_limit=walk)
+    assert training_mazes(task, PAIRS, mazes) is None  # the whole video, as the paper
+
+    def starts(seed: int) -> tuple[list[int], int]:
+        env = make_env(ds, "sparse", 4, task, 1, demos, None).env
+        env.reset(seed=seed)
+        assert env.maze[0] == 0  # nothing entered yet: the paper's start
+        for action in env.seq.expert_actions:  # the video's own actions walk it through mazes 0, 1, 2
+            if env.maze[0] == 3:
+                break
+            env.step(np.array([action]))
+        begun = []
+        for _ in range(60 * walk):  # then it stands still: every episode ends at the time limit where it began
+            restarting = bool(env._autoreset[0])
+            env.step(np.array([DONE]))
+            if restarting:
+                begun.append(int(env.maze[0]))
+        return begun, int(env.episode[0, FRONTIER])
+
+    begun, frontier = starts(seed=3)
+    assert frontier == 3 and set(begun) == {0, 1, 2, 3}  # never beyond the furthest maze entered
+    assert starts(seed=3)[0] == begun and starts(seed=4)[0] != begun  # the seed decides the draws
+
+
+def test_a_frontier_run_trains_on_the_whole_video_and_logs_no_figure_11_checkpoint(tiny8, tmp_path):
+    ds, demos, encoder = tiny8
+    task = TaskParams(start="frontier", time_limit=5)
+    m = run_agent("tiny8", ds, "tdc", 4, task, TINY, demos, encoder, tmp_path / "model.zip", tmp_path / "rep")
+    assert m["task"]["start"] == "frontier" and m["task"]["training_mazes"] == 6  # all of the tiny video's mazes
+    assert 0 <= m["task"]["furthest_maze"] < 6
+    assert m["best"]["max_checkpoint"] is None  # an index from wherever an episode began: not Figure 11's
 
 
 def test_the_window_pays_the_first_match_among_the_next_checkpoints():

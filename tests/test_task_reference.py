@@ -57,7 +57,7 @@ def same(kernel, ref, where):
     tau_fraction=st.sampled_from([None, None, 0.3, 1.0]),
     norm=st.sampled_from(["none", "unit"]),
     window=st.sampled_from([1, 1, 2, 5]),
-    start=st.sampled_from(["first", "random"]),
+    start=st.sampled_from(["first", "random", "frontier"]),
     shaping=st.sampled_from([0.0, 0.0, 0.5]),
     observe_state=st.booleans(),
     observe_action=st.booleans(),

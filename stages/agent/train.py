@@ -46,7 +46,7 @@ from stages.params import AgentParams, DatasetParams, PairsParams, ParamsError, 
 from stages.paths import DatasetPaths
 from stages.records import read_frames, read_mazes, split_ranges
 from stages.runtime import cpu_has_bf16, fingerprint, resolve_device
-from stages.task import MazeSequence
+from stages.task import MazeSequence, rule
 from stages.task.rewards import reward_encoder, reward_parser, task_env
 
 #: One row per rollout. The episode columns summarise the last `WINDOW` episodes to end (empty before
@@ -73,10 +73,10 @@ ENTROPY_STEP, ENT_COEF_CAP = 1.05, 1.0
 
 
 def training_mazes(task: TaskParams, pairs: PairsParams, mazes) -> int | None:
-    """How many of the video's first mazes the agent trains on: all (None) as the paper, from maze 0;
-    with `task.start: random`, the train split's alone, so that no held-out (test split) maze is
-    ever a start nor reached."""
-    if task.start == "first":
+    """How many of the video's first mazes the agent trains on: all (None) as the paper, from maze 0
+    (or, `frontier`, from mazes it has reached); with `task.start: random`, the train split's alone, so
+    that no held-out (test split) maze is ever a start nor reached."""
+    if task.start != "random":
         return None
     if pairs.split != "maze":
         raise ParamsError("task.start = 'random' needs pairs.split = 'maze': a test split of mazes to hold out")
@@ -475,11 +475,12 @@ def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetP
 
 def task_figures(env) -> dict:
     """What the task paid by in this run: τ as used, the embedding's step scale it may derive from,
-    and the mazes trained on (a MazeSequenceEnv)."""
+    the mazes trained on and the furthest any env entered (a MazeSequenceEnv)."""
     embedding = env.encoder is not None
     return {
         "start": env.task.start,
         "training_mazes": env.seq.num_mazes,
+        "furthest_maze": int(env.episode[:, rule.FRONTIER].max()),
         "tau": env.tau if embedding else None,
         "step_distance": round(env.step_distance, 6) if embedding else None,
     }

@@ -1,8 +1,9 @@
 """The maze-sequence task as a gymnasium VectorEnv: the paper's "one long video", played by the agent.
 
-An episode begins at maze 0 of the sequence (`task.start: first`, the paper) or at a maze drawn
-per episode (`random`); reaching a maze's goal loads the next maze, in video order; the episode
-ends (terminated) after the last maze's goal.
+An episode begins at maze 0 of the sequence (`task.start: first`, the paper), at a maze drawn
+per episode (`random`), or at one drawn from maze 0 to the furthest the env has entered so far
+(`frontier`); reaching a maze's goal loads the next maze, in video order; the episode ends
+(terminated) after the last maze's goal.
 
 Rewards (`reward=`):
     sparse     +1 per maze goal reached, nothing else (the paper's pure-RL baseline)
@@ -112,8 +113,8 @@ def unit_encoder(encoder: Encoder, centre: np.ndarray) -> Encoder:
 class MazeSequenceEnv(VectorEnv):
     """`num_envs` agents, each playing the sequence; gymnasium VectorEnv, NEXT_STEP autoreset.
 
-    The one random choice is where an episode begins under `task.start: random`: a hash of
-    (`reset(seed=)`, env, episode count), `rule.start_maze`, so a run's draws follow from its seed.
+    The one random choice is where an episode begins under `task.start: random` or `frontier`: a hash
+    of (`reset(seed=)`, env, episode count), `rule.start_maze`, so a run's draws follow from its seed.
     `gamma` is the agent's discount, for the shaping term.
     """
 
@@ -222,7 +223,7 @@ class MazeSequenceEnv(VectorEnv):
         t, s, b = self.task, self.seq, self.batch
         goal_pay = 1.0 if self.reward_kind == "sparse" else t.goal_reward
         self._rule = Rule(
-            self.tau * self.tau, t.window, t.time_limit, goal_pay, self._embedding, t.start == "random", seed
+            self.tau * self.tau, t.window, t.time_limit, goal_pay, self._embedding, rule.STARTS.index(t.start), seed
         )
         self._kernel_args = (
             b.grids, b.state, b.door_pos, self.episode, self._flags, self._visits, self._miss_keys, self._miss_frames,

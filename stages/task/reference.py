@@ -9,7 +9,8 @@ one of the next `window` checkpoints' (1: the next one, the paper's rule); the p
 past the first such checkpoint. Entering maze m moves the pointer to m's first checkpoint at least.
 A goal pays `goal_pay`. The episode ends after the last maze's goal (terminated) or after
 `time_limit` steps without progress (truncated); the step after an end begins the next episode, at
-maze 0 or (`start: random`) at the maze `rule.start_maze` draws. With `shaping` > 0 every step
+maze 0 or at the maze `rule.start_maze` draws: from all the sequence's (`start: random`) or from maze 0
+to the furthest this env has entered in any episode (`start: frontier`). With `shaping` > 0 every step
 also pays shaping·(γΦ(s′) − Φ(s)), Φ(s) = −‖φ(s) − φ(next checkpoint)‖ (0 with none left or once
 terminated; a restart step pays nothing). φ is the encoder's embedding, mean-centred on the
 checkpoints' mean and L2-normalised under `embedding_norm: unit`; `tau_fraction` makes τ that
@@ -57,6 +58,7 @@ class ReferenceTask:
             self.known = {(int(m), o.tobytes()): e for m, o, e in
                           zip(seq.checkpoint_maze, seq.checkpoint_obs, self.checkpoint_emb)}  # fmt: skip
         self.ended = False  # call reset() first, as with the env
+        self.frontier = 0  # the furthest maze entered in any episode (`start: frontier` draws up to it)
 
     def load(self, m):
         row = self.mazes.iloc[m]
@@ -70,6 +72,8 @@ class ReferenceTask:
         first = 0
         if self.task.start == "random":
             first = int(start_maze(self.seed, 0, self.episodes, self.seq.num_mazes))
+        elif self.task.start == "frontier":
+            first = int(start_maze(self.seed, 0, self.episodes, self.frontier + 1))
         self.episodes += 1
         self.obs = self.load(first)
         self.pointer = int(self.seq.first_checkpoint[first])
@@ -127,6 +131,7 @@ class ReferenceTask:
                 progress = True
             if k == 0 and goal and not terminated:  # the next maze's start follows the goal
                 visited.append(self.load(self.m + 1))
+                self.frontier = max(self.frontier, self.m)
                 self.pointer = max(self.pointer, int(self.seq.first_checkpoint[self.m]))
         self.obs = visited[-1]
         potential = 0.0 if terminated else self.phi_potential(self.obs)

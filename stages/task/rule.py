@@ -27,10 +27,14 @@ from stages.world.batched import AGENT_DIR, AGENT_X, AGENT_Y, CELLS, OBS, OPEN_D
 
 NO_TRUNCATION = 2**62  # the task's time limit replaces minigrid's max_steps
 
-#: Columns of the envs' `episode`, int64[N, 8]: the maze (index in the sequence), the pointer (next
+#: Columns of the envs' `episode`, int64[N, 9]: the maze (index in the sequence), the pointer (next
 #: checkpoint to reach), the last checkpoint paid (−1 none), idle steps (since the last progress),
-#: mazes solved and their steps, episodes begun (what `start_maze` draws from), checkpoints paid.
-MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS, EPISODES, PAID = range(EPISODE_COLUMNS := 8)
+#: mazes solved and their steps, episodes begun (what `start_maze` draws from), checkpoints paid, and
+#: the furthest maze the env has entered in any episode (what a frontier start draws up to).
+MAZE, POINTER, LAST_PAID, IDLE, SOLVED, SOLVED_STEPS, EPISODES, PAID, FRONTIER = range(EPISODE_COLUMNS := 9)
+#: `Rule.start`'s codes, `task.start`'s values in order.
+STARTS = ("first", "random", "frontier")
+FIRST, RANDOM, FRONTIER_START = range(len(STARTS))
 #: Rows of `flags`, bool[3, N]: minigrid's terminated (the agent stepped onto its maze's goal) and
 #: truncated (unused: the task has its own time limit), as `step_mazes` fills them; and the envs
 #: whose episode ended last step (the next one restarts them).
@@ -54,11 +58,11 @@ class Rule(NamedTuple):
     time_limit: int  # steps without progress that end an episode
     goal_pay: float  # reward per maze goal
     embedding: bool  # checkpoints pay (else the sparse task: goals only)
-    random_start: bool  # an episode begins at a drawn maze (`start_maze`), else at maze 0
+    start: int  # where an episode begins (`STARTS`): maze 0, a drawn maze, or a drawn maze up to the frontier
     seed: int  # of the start draws
 
 
-TAU2, WINDOW, TIME_LIMIT, GOAL_PAY, EMBEDDING, RANDOM_START, SEED = range(len(Rule._fields))
+TAU2, WINDOW, TIME_LIMIT, GOAL_PAY, EMBEDDING, START, SEED = range(len(Rule._fields))
 
 
 @numba.njit(cache=True, inline="always")
@@ -77,9 +81,13 @@ def start_maze(seed, env, episode, num_mazes):
 
 @numba.njit(cache=True, inline="always")
 def begin_episode(episode, i, rule, first_checkpoint):
-    """Env i's next episode: its maze (0, or drawn), the pointer at that maze's first checkpoint, the
-    counters zeroed. Returns the maze."""
-    m = start_maze(rule[SEED], i, episode[i, EPISODES], first_checkpoint.shape[0] - 1) if rule[RANDOM_START] else 0
+    """Env i's next episode: its maze (0; drawn from the sequence; or drawn from maze 0 to the furthest
+    the env has entered), the pointer at that maze's first checkpoint, the counters zeroed. Returns the maze."""
+    m = 0
+    if rule[START] == RANDOM:
+        m = start_maze(rule[SEED], i, episode[i, EPISODES], first_checkpoint.shape[0] - 1)
+    elif rule[START] == FRONTIER_START:
+        m = start_maze(rule[SEED], i, episode[i, EPISODES], episode[i, FRONTIER] + 1)
     episode[i, EPISODES] += 1
     episode[i, MAZE], episode[i, POINTER], episode[i, LAST_PAID] = m, first_checkpoint[m], -1
     episode[i, IDLE] = episode[i, SOLVED] = episode[i, SOLVED_STEPS] = episode[i, PAID] = 0
@@ -107,6 +115,7 @@ def goal_reached(episode, i, maze_steps, first_checkpoint):
         return -1
     episode[i, MAZE] = m
     episode[i, POINTER] = max(episode[i, POINTER], first_checkpoint[m])
+    episode[i, FRONTIER] = max(episode[i, FRONTIER], m)
     return m
 
 
