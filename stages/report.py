@@ -272,10 +272,13 @@ def agents_section(params: Params, out: Path, runs: dict, every: int, tag: str) 
 
 def variant_curves(curves: dict[tuple, list[tuple]], dataset: str, variant: str) -> dict[str, list[tuple]]:
     """reward → curve of one dataset's `variant` in `curve_over_seeds`' output; a grid whose sparse runs have
-    no such variant (the goal options do not touch them) gets its sparse runs of another."""
+    no such variant (the goal options do not touch them) gets its sparse runs of another, but only beside an
+    embedding run of the variant (alone they would pass for the variant's)."""
     ours = {key[1]: points for key, points in curves.items() if key[0] == dataset and key[2] == variant}
     sparse = [points for key, points in curves.items() if key[:2] == (dataset, "sparse")]
-    return ours if "sparse" in ours or not sparse else {**ours, "sparse": sparse[0]}
+    if "sparse" in ours or not sparse or not set(ours) - {"sparse"}:
+        return ours
+    return {**ours, "sparse": sparse[0]}
 
 
 def seeds_section(params: Params, root: Path, out: Path, name: str) -> str:

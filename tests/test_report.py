@@ -98,6 +98,9 @@ def test_a_grid_with_two_variants_gets_a_set_of_figures_each_with_the_sparse_run
               ("maze16_10k", "sparse", "paper"): [3], ("maze8_10k", "tdc", "raw_goal"): [4]}  # fmt: skip
     assert variant_curves(curves, "maze16_10k", "raw_goal") == {"tdc": [2], "sparse": [3]}
     assert variant_curves(curves, "maze16_10k", "paper") == {"tdc": [1], "sparse": [3]}
+    curves[("maze8_10k", "sparse", "other")] = [6]  # no embedding run of `paper` on 8x8: nothing drawn there
+    assert variant_curves(curves, "maze8_10k", "paper") == {}
+    assert variant_curves(curves, "maze8_10k", "raw_goal") == {"tdc": [4], "sparse": [6]}
     curves[("maze16_10k", "sparse", "raw_goal")] = [5]  # a sparse run of the variant's own settings: that one
     assert variant_curves(curves, "maze16_10k", "raw_goal") == {"tdc": [2], "sparse": [5]}
     assert variant_curves(curves, "maze16_10k", "paper") == {"tdc": [1], "sparse": [3]}
