@@ -127,6 +127,20 @@ def test_the_extractor_in_bf16_is_the_fp32_one_rounded(kw):
     torch.testing.assert_close(out, fp32(obs), atol=0.05, rtol=0.05)
 
 
+@pytest.mark.parametrize("goal_frame", [False, True])
+def test_the_one_hot_sets_each_cells_three_code_planes_frame_by_frame(goal_frame):
+    from stages.agent.policy import OFFSETS, GridGoalExtractor
+
+    ours = GridGoalExtractor(grid_goal_space(8, goal_frame=goal_frame))
+    frames = [random_grid(3, 8)] + ([random_grid(3, 8)] if goal_frame else [])
+    codes = torch.cat(frames, dim=1).long().permute(0, 2, 3, 1)  # [B, W, W, 3·F]
+    expected = torch.zeros(*codes.shape[:-1], 21 * len(frames))
+    for f in range(len(frames)):
+        for c, offset in enumerate(OFFSETS):
+            expected.scatter_(-1, codes[..., 3 * f + c : 3 * f + c + 1] + 21 * f + offset, 1.0)
+    assert torch.equal(ours.one_hot(codes), expected)
+
+
 @pytest.mark.parametrize("size", [8, 16])
 def test_the_paper_net_is_its_embedding_and_stride_2_convolutions(size):
     """The one-hot im2col net computes the paper code's net: per-channel embeddings to 8 (folded into the

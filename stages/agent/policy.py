@@ -125,6 +125,12 @@ def egocentric(codes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     return rows.index_select(0, index.view(-1)).view(*index.shape, c)
 
 
+def cell_planes(dtype: torch.dtype) -> torch.Tensor:
+    """float[11·6·4, 21]: the one-hot planes of each (object, colour, state), row (o·6 + c)·4 + s."""
+    codes = torch.cartesian_prod(*(torch.arange(v) for v in VOCAB))  # the last code varies fastest
+    return torch.zeros(len(codes), ONE_HOT, dtype=dtype).scatter_(1, codes + torch.tensor(OFFSETS), 1.0)
+
+
 def unit_goal(goal: torch.Tensor) -> torch.Tensor:
     """Mean-centred, L2-normalised rows (an all-zero goal, after the last checkpoint, stays zero)."""
     g = goal - goal.mean(dim=1, keepdim=True)
@@ -163,7 +169,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         has_goal = "goal" in observation_space.spaces
         #: Frames one-hot side by side in each cell: the grid, and the goal frame where observed.
         self.frames = ("grid", "goal_frame") if "goal_frame" in observation_space.spaces else ("grid",)
-        self.planes = planes = ONE_HOT * len(self.frames)
+        planes = ONE_HOT * len(self.frames)
         #: the previous action's width (`task.observe_action`), 0 where not observed
         self.actions = observation_space["action"].shape[0] if "action" in observation_space.spaces else 0
         features = hidden + (goal_features if has_goal and goal_input == "concat" else 0) + self.actions
@@ -172,9 +178,7 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         # bf16 autocast of the extractor (outputs back to fp32 for SB3's heads), in rollouts and updates
         # alike, so that PPO's first-epoch probability ratio is 1.
         self.dtype = torch.bfloat16 if bf16 else torch.float32
-        # A code's one-hot plane in each channel's block (the three channels' planes side by side).
-        offsets = [o + ONE_HOT * f for f in range(len(self.frames)) for o in OFFSETS]
-        self.register_buffer("offsets", torch.tensor(offsets), persistent=False)
+        self.register_buffer("cell_planes", cell_planes(self.dtype), persistent=False)
         ego = egocentric_offsets(grid.shape[1]) if view == "egocentric" else None
         self.register_buffer("view", ego, persistent=False)  # None: the grid as it is
         if net == "patch":
@@ -207,9 +211,11 @@ class GridGoalExtractor(BaseFeaturesExtractor):
                 self.gru = nn.GRUCell(hidden, hidden)
 
     def one_hot(self, codes: torch.Tensor) -> torch.Tensor:
-        """int[..., 3·F] codes of F frames → [..., 21·F] one-hot planes (the extractor's dtype)."""
-        out = torch.zeros(*codes.shape[:-1], self.planes, device=codes.device, dtype=self.dtype)
-        return out.scatter_(-1, codes + self.offsets, 1.0)
+        """int[..., 3·F] codes of F frames → [..., 21·F] one-hot planes (the extractor's dtype), each frame's
+        cell looked up in `cell_planes` by its three codes packed as one index: one write of the output,
+        where zero-filling it and scattering the ones cost a third of the egocentric net's forward pass."""
+        packed = (codes[..., 0::3] * VOCAB[1] + codes[..., 1::3]) * VOCAB[2] + codes[..., 2::3]
+        return F.embedding(packed, self.cell_planes).flatten(-2)
 
     def grid_features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         """The grid net's output, float[B, ...] (`fc` flattens it)."""
