@@ -276,7 +276,7 @@ def variant_curves(curves: dict[tuple, list[tuple]], dataset: str, variant: str)
     embedding run of the variant (alone they would pass for the variant's)."""
     ours = {key[1]: points for key, points in curves.items() if key[0] == dataset and key[2] == variant}
     sparse = [points for key, points in curves.items() if key[:2] == (dataset, "sparse")]
-    if "sparse" in ours or not sparse or not set(ours) - {"sparse"}:
+    if not ours or "sparse" in ours or not sparse:
         return ours
     return {**ours, "sparse": sparse[0]}
 
