@@ -5,8 +5,11 @@ per seed of `evaluate.seeds` with actions sampled from it:
     train             the training sequence from maze 0 (its first `evaluate.train_mazes` mazes), the
                       task as the agent was trained on it
     heldout           each of the first `evaluate.heldout_mazes` mazes of the test split (never seen by
-                      the encoders nor by the agent) as a one-maze sequence of its own, paid at the
-                      checkpoints of its own expert demo: does the agent follow checkpoints it never saw?
+                      the encoders; nor by the agent, unless its training episodes got that far: the
+                      paper's task trains on the whole video, `task.start: random` on the train split
+                      alone; runs.tsv's `heldout_in_training` says) as a one-maze sequence of its own,
+                      paid at the checkpoints of its own expert demo: does the agent follow checkpoints
+                      it never saw?
     heldout_sequence  those mazes as one sequence, scored on mazes solved only: each maze gets
                       `task.time_limit` steps, which checkpoints do not extend (the policy's goal input
                       still moves along them)

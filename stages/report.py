@@ -548,8 +548,14 @@ def runs_table(path: Path) -> str:
         return num(mean) + (f" ± {num(std)}" if n > 1 else "")
 
     runs = summarise(rows, "timesteps")
-    body = [[*k, runs[k][2], *(cell(c, k) for c in columns.values())] for k in keys]
-    return table(["dataset", "reward", "variant", "runs", *columns], body)
+    seen = {(r["dataset"], r["reward"], r["variant"]) for r in rows if r.get("heldout_in_training")}
+    body = [[*k, runs[k][2], *(cell(c, k) + (" †" if k in seen and c.startswith("heldout_solved") else "")
+                               for c in columns.values())] for k in keys]  # fmt: skip
+    note = (
+        "\n\n† The training episodes of one or more of these runs entered the held-out mazes (the paper's "
+        "task trains on the whole video, test split included): for them those mazes are not unseen."
+    )
+    return table(["dataset", "reward", "variant", "runs", *columns], body) + (note if seen else "")
 
 
 def unseen_mazes(root: Path, out: Path) -> str:

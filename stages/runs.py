@@ -26,7 +26,7 @@ COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
     "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
     "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5", "heldout_steps_ratio",
-    "train_max_checkpoint", "train_max_checkpoint_sampled",
+    "train_max_checkpoint", "train_max_checkpoint_sampled", "heldout_in_training",
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
@@ -83,6 +83,17 @@ def agent_folder(run_folder: Path) -> Path:
     return run_folder / "agent"
 
 
+def heldout_in_training(agent: dict, ev: dict | None) -> int | None:
+    """1 if the run's training episodes entered a held-out maze (the paper's task trains on the whole video,
+    test split included, so an agent that gets far enough has trained on them), 0 if not, None if unknown
+    (runs from before `task.furthest_maze`, or not evaluated)."""
+    furthest = agent.get("task", {}).get("furthest_maze")
+    mazes = (ev or {}).get("heldout_by_length", {}).get("mazes")
+    if furthest is None or not mazes:
+        return None
+    return int(furthest >= min(m["maze"] for m in mazes))
+
+
 def run_row(folder: Path) -> dict:
     """One run folder's row (None where its figure does not exist, e.g. before evaluation)."""
     run = _read(folder / "run.json")
@@ -114,6 +125,7 @@ def run_row(folder: Path) -> dict:
         train_max_checkpoint=ev["train"]["deterministic"]["max_checkpoint"] if ev else None,
         # the mean over the sampled plays: the argmax can loop where the sampled policy walks on
         train_max_checkpoint_sampled=(ev["train"]["sampled"]["max_checkpoint"] or {}).get("mean") if ev else None,
+        heldout_in_training=heldout_in_training(agent, ev),
     )
     return row
 

@@ -17,6 +17,7 @@ from stages.runs import (
     comparison_png,
     curve_over_seeds,
     heldout_by_length,
+    heldout_in_training,
     read_runs,
     read_tsv,
     redraw_agent_curves,
@@ -66,6 +67,26 @@ def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
     assert n == 2 and mean == pytest.approx(sum(values) / 2)
     assert std == pytest.approx(abs(values[0] - values[1]) / 2**0.5)
     assert summarise(rows, "heldout_solved")[("tiny", "tdc", "default")][2] == 1
+
+
+def test_a_run_whose_training_entered_a_held_out_maze_is_marked(experiment, tmp_path):
+    from stages.report import runs_table
+
+    ev = {"heldout_by_length": {"mazes": [{"maze": 905}, {"maze": 900}]}}
+    assert heldout_in_training({"task": {"furthest_maze": 899}}, ev) == 0
+    assert heldout_in_training({"task": {"furthest_maze": 900}}, ev) == 1
+    assert heldout_in_training({"task": {}}, ev) is None  # a run from before furthest_maze
+    assert heldout_in_training({"task": {"furthest_maze": 5}}, None) is None  # not evaluated
+    rows = read_runs(write_runs(experiment))
+    assert rows[0]["heldout_in_training"] == 0 and rows[1]["heldout_in_training"] is None  # seed 1: no eval
+    assert "†" not in runs_table(experiment / "runs.tsv")
+    path = tmp_path / "runs.tsv"
+    lines = (experiment / "runs.tsv").read_text().splitlines()
+    column = lines[0].split("\t").index("heldout_in_training")
+    cells = lines[1].split("\t")
+    cells[column] = "1"
+    path.write_text("\n".join([lines[0], "\t".join(cells), *lines[2:]]) + "\n")
+    assert "% †" in runs_table(path) and "not unseen" in runs_table(path)
 
 
 def test_a_sparse_run_has_no_max_checkpoint_cell(tmp_path):
