@@ -537,20 +537,19 @@ def runs_table(path: Path) -> str:
     }  # fmt: skip
     stats = {c: summarise(rows, c) for c in columns.values()}
     keys = sorted({(r["dataset"], r["reward"], r["variant"]) for r in rows})
+    seen = {(r["dataset"], r["reward"], r["variant"]) for r in rows if r.get("heldout_in_training")}
 
     def cell(column, key):
         if key not in stats[column]:
             return "–"
         mean, std, n = stats[column][key]
         if column in ("heldout_solved", "heldout_solved_sampled"):
-            return f"{100 * mean:.0f} %" + (f" ± {100 * std:.0f}" if n > 1 else "")
+            return f"{100 * mean:.0f} %" + (f" ± {100 * std:.0f}" if n > 1 else "") + (" †" if key in seen else "")
         num = lambda v: f"{v:,.3g}" if abs(v) < 1000 else f"{v:,.0f}"  # noqa: E731
         return num(mean) + (f" ± {num(std)}" if n > 1 else "")
 
     runs = summarise(rows, "timesteps")
-    seen = {(r["dataset"], r["reward"], r["variant"]) for r in rows if r.get("heldout_in_training")}
-    body = [[*k, runs[k][2], *(cell(c, k) + (" †" if k in seen and c.startswith("heldout_solved") else "")
-                               for c in columns.values())] for k in keys]  # fmt: skip
+    body = [[*k, runs[k][2], *(cell(c, k) for c in columns.values())] for k in keys]
     note = (
         "\n\n† The training episodes of one or more of these runs entered the held-out mazes (the paper's "
         "task trains on the whole video, test split included): for them those mazes are not unseen."
