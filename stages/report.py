@@ -484,11 +484,15 @@ def seeds(n: int) -> str:
 
 def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]:
     """One line per variant of a seed grid's runs table: per dataset, the TDC's and the VAE's mean best max
-    checkpoint over seeds and in how many of the seeds both ran the TDC is ahead."""
+    checkpoint over seeds and in how many of the seeds both ran the TDC is ahead (level at the best: there
+    sooner, `timesteps_to_best`)."""
     best: dict[tuple, dict[int, int]] = {}
+    sooner: dict[tuple, dict[int, int]] = {}  # the same keys → when the best was first reached
     for r in rows:
         if r.get("max_checkpoint_best") is not None:
-            best.setdefault((r["variant"], r["dataset"], r["reward"]), {})[r["seed"]] = r["max_checkpoint_best"]
+            key = (r["variant"], r["dataset"], r["reward"])
+            best.setdefault(key, {})[r["seed"]] = r["max_checkpoint_best"]
+            sooner.setdefault(key, {})[r["seed"]] = r.get("timesteps_to_best")
     lines = []
     for variant in sorted({v for v, _, reward in best if reward == "tdc"}):
         said = []
@@ -501,9 +505,14 @@ def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]
             if vae:
                 paired = [k for k in tdc if k in vae]
                 ahead = sum(tdc[k] > vae[k] for k in paired)
+                level = [k for k in paired if tdc[k] == vae[k]]
+                when = sooner[(variant, ds, "tdc")], sooner[(variant, ds, "vae")]
+                first = sum(None not in (when[0][k], when[1][k]) and when[0][k] < when[1][k] for k in level)
                 text += (f", VAE {statistics.mean(vae.values()):.1f} over {seeds(len(vae))} (the paper: "
                          f"{theirs['vae']}); the TDC ahead in {ahead} of the {seeds(len(paired))} "
                          "both ran")  # fmt: skip
+                if level:
+                    text += f", level in {len(level)} (the TDC there sooner in {first})"
             said.append(text)
         if said:
             lines.append(f"- **Agents, {label}, over seeds, variant `{variant}`** (best max checkpoint, mean). "

@@ -26,7 +26,7 @@ COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
     "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
     "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5", "heldout_steps_ratio",
-    "train_max_checkpoint", "train_max_checkpoint_sampled", "heldout_in_training",
+    "train_max_checkpoint", "train_max_checkpoint_sampled", "heldout_in_training", "timesteps_to_best",
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
@@ -94,6 +94,12 @@ def heldout_in_training(agent: dict, ev: dict | None) -> int | None:
     return int(furthest >= min(m["maze"] for m in mazes))
 
 
+def timesteps_to_best(curves: list[dict] | None, best: int) -> int | None:
+    """When the training curve first reached the run's best max checkpoint: of two runs level at the best
+    (both at the video's end, say), the sooner is ahead in Figure 11. None without a curve that reaches it."""
+    return next((r["timesteps"] for r in curves or [] if (r.get("max_checkpoint") or -1) >= best), None)
+
+
 def run_row(folder: Path) -> dict:
     """One run folder's row (None where its figure does not exist, e.g. before evaluation)."""
     run = _read(folder / "run.json")
@@ -105,6 +111,7 @@ def run_row(folder: Path) -> dict:
         raise MissingFileError(f"{agent_metrics}: no agent metrics in this run folder")
     agent = _read(agent_metrics)
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
+    curves = read_tsv(agent_metrics.parent / "curves.tsv")
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}
     figure11 = checkpoints_from_maze_0(agent)  # sparse logs -1: it has no checkpoints, so an empty cell
@@ -126,6 +133,7 @@ def run_row(folder: Path) -> dict:
         # the mean over the sampled plays: the argmax can loop where the sampled policy walks on
         train_max_checkpoint_sampled=(ev["train"]["sampled"]["max_checkpoint"] or {}).get("mean") if ev else None,
         heldout_in_training=heldout_in_training(agent, ev),
+        timesteps_to_best=timesteps_to_best(curves, agent["best"]["max_checkpoint"]) if figure11 else None,
     )
     return row
 

@@ -123,7 +123,16 @@ def test_the_reading_of_a_seed_grid_compares_the_tdc_with_the_vae_seed_by_seed()
     (line,) = seed_grid_reading(rows, "paper's budget", params)
     assert line.startswith("- **Agents, paper's budget, over seeds, variant `raw_goal`**")
     assert "maze8_10k: TDC 72.3 over 3 seeds (the paper: ~80), VAE 43.5 over 2 seeds (the paper: ~50)" in line
-    assert "the TDC ahead in 1 of the 2 seeds both ran" in line
+    assert "the TDC ahead in 1 of the 2 seeds both ran" in line and "level" not in line
+
+
+def test_a_seed_grid_level_at_the_best_says_which_got_there_sooner():
+    params = load_params("params.yaml")
+    rows = [{"dataset": "maze8_10k", "reward": r, "variant": "ego", "seed": k, "max_checkpoint_best": 23009,
+             "timesteps_to_best": t} for r, times in (("tdc", [2_400_000, 3_000_000]), ("vae", [2_600_000, 2_900_000]))
+            for k, t in enumerate(times)]  # fmt: skip
+    (line,) = seed_grid_reading(rows, "paper's budget", params)
+    assert "the TDC ahead in 0 of the 2 seeds both ran, level in 2 (the TDC there sooner in 1)" in line
 
 
 def test_table_2_gives_each_pair_set_as_is_and_centred_and_names_the_nearest_to_the_papers(tmp_path):

@@ -22,6 +22,7 @@ from stages.runs import (
     read_tsv,
     redraw_agent_curves,
     summarise,
+    timesteps_to_best,
     wall_seconds,
     write_runs,
 )
@@ -62,6 +63,9 @@ def test_runs_table_has_a_row_per_run_with_its_figures(experiment):
     assert first["train_max_checkpoint_sampled"] == ev["train"]["sampled"]["max_checkpoint"]["mean"]
     assert len(first["model_md5"]) == 32 and first["encoder_md5"] == "e" * 32
     assert second["heldout_solved"] is None  # not evaluated: an empty cell, not a zero
+    curve = read_tsv(experiment / "tiny/tdc/seed0/agent/curves.tsv")
+    reached = [r["timesteps"] for r in curve if r["max_checkpoint"] == first["max_checkpoint_best"]]
+    assert first["timesteps_to_best"] == reached[0]
     mean, std, n = summarise(rows, "max_checkpoint_best")[("tiny", "tdc", "default")]
     values = [r["max_checkpoint_best"] for r in rows]
     assert n == 2 and mean == pytest.approx(sum(values) / 2)
@@ -89,6 +93,12 @@ def test_a_run_whose_training_entered_a_held_out_maze_is_marked(experiment, tmp_
     assert "% †" in runs_table(path) and "not unseen" in runs_table(path)
 
 
+def test_the_best_is_timed_where_the_curve_first_reaches_it():
+    curve = [{"timesteps": t, "max_checkpoint": c} for t, c in ((10, None), (20, 3), (30, 7), (40, 7))]
+    assert timesteps_to_best(curve, 7) == 30 and timesteps_to_best(curve, 3) == 20
+    assert timesteps_to_best(curve, 8) is None and timesteps_to_best(None, 7) is None
+
+
 def test_a_sparse_run_has_no_max_checkpoint_cell(tmp_path):
     """The sparse agent is paid at maze goals only: its agent metrics' -1 is no figure, not a checkpoint."""
     demos = write_demos(tmp_path, "demos", DATASET)
@@ -99,6 +109,7 @@ def test_a_sparse_run_has_no_max_checkpoint_cell(tmp_path):
     (row,) = collect(tmp_path / "exp")
     assert json.loads((run / "agent/metrics.json").read_text())["best"]["max_checkpoint"] == -1
     assert row["max_checkpoint_best"] is None and row["max_checkpoint_final"] is None
+    assert row["timesteps_to_best"] is None
 
 
 def test_a_run_in_the_older_flat_layout_gives_the_same_row_and_curves(experiment, tmp_path):
