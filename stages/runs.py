@@ -94,10 +94,14 @@ def heldout_in_training(agent: dict, ev: dict | None) -> int | None:
     return int(furthest >= min(m["maze"] for m in mazes))
 
 
-def timesteps_to_best(curves: list[dict] | None, best: int) -> int | None:
+def timesteps_to_best(curves: list[dict] | None, best: int | None) -> int | None:
     """When the training curve first reached the run's best max checkpoint: of two runs level at the best
-    (both at the video's end, say), the sooner is ahead in Figure 11. None without a curve that reaches it."""
-    return next((r["timesteps"] for r in curves or [] if (r.get("max_checkpoint") or -1) >= best), None)
+    (both at the video's end, say), the sooner is ahead in Figure 11. None without a best or a curve that
+    reaches it."""
+    if best is None:
+        return None
+    return next((r["timesteps"] for r in curves or [] if r.get("max_checkpoint") is not None
+                 and r["max_checkpoint"] >= best), None)  # fmt: skip
 
 
 def run_row(folder: Path) -> dict:

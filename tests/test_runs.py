@@ -97,6 +97,8 @@ def test_the_best_is_timed_where_the_curve_first_reaches_it():
     curve = [{"timesteps": t, "max_checkpoint": c} for t, c in ((10, None), (20, 3), (30, 7), (40, 7))]
     assert timesteps_to_best(curve, 7) == 30 and timesteps_to_best(curve, 3) == 20
     assert timesteps_to_best(curve, 8) is None and timesteps_to_best(None, 7) is None
+    assert timesteps_to_best(curve, None) is None  # no best logged (a run too short for a checkpoint)
+    assert timesteps_to_best([{"timesteps": 5, "max_checkpoint": 0}], 0) == 5
 
 
 def test_a_sparse_run_has_no_max_checkpoint_cell(tmp_path):
