@@ -506,8 +506,8 @@ def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]
                 paired = [k for k in tdc if k in vae]
                 ahead = sum(tdc[k] > vae[k] for k in paired)
                 level = [k for k in paired if tdc[k] == vae[k]]
-                when = sooner[(variant, ds, "tdc")], sooner[(variant, ds, "vae")]
-                first = sum(None not in (when[0][k], when[1][k]) and when[0][k] < when[1][k] for k in level)
+                t_tdc, t_vae = sooner[(variant, ds, "tdc")], sooner[(variant, ds, "vae")]
+                first = sum(t_tdc[k] is not None and t_vae[k] is not None and t_tdc[k] < t_vae[k] for k in level)
                 text += (f", VAE {statistics.mean(vae.values()):.1f} over {seeds(len(vae))} (the paper: "
                          f"{theirs['vae']}); the TDC ahead in {ahead} of the {seeds(len(paired))} "
                          "both ran")  # fmt: skip
