@@ -115,7 +115,6 @@ def run_row(folder: Path) -> dict:
         raise MissingFileError(f"{agent_metrics}: no agent metrics in this run folder")
     agent = _read(agent_metrics)
     ev = _read(folder / "eval/metrics.json") if (folder / "eval/metrics.json").exists() else None
-    curves = read_tsv(agent_metrics.parent / "curves.tsv")
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}
     figure11 = checkpoints_from_maze_0(agent)  # sparse logs -1: it has no checkpoints, so an empty cell
@@ -137,7 +136,11 @@ def run_row(folder: Path) -> dict:
         # the mean over the sampled plays: the argmax can loop where the sampled policy walks on
         train_max_checkpoint_sampled=(ev["train"]["sampled"]["max_checkpoint"] or {}).get("mean") if ev else None,
         heldout_in_training=heldout_in_training(agent, ev),
-        timesteps_to_best=timesteps_to_best(curves, agent["best"]["max_checkpoint"]) if figure11 else None,
+        timesteps_to_best=(
+            timesteps_to_best(read_tsv(agent_metrics.parent / "curves.tsv"), agent["best"]["max_checkpoint"])
+            if figure11
+            else None
+        ),  # the curve is read only where a best exists to time
     )
     return row
 
