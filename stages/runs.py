@@ -100,8 +100,8 @@ def timesteps_to_best(curves: list[dict] | None, best: int | None) -> int | None
     reaches it."""
     if best is None:
         return None
-    return next((r["timesteps"] for r in curves or [] if r.get("max_checkpoint") is not None
-                 and r["max_checkpoint"] >= best), None)  # fmt: skip
+    reached = (r["timesteps"] for r in curves or [] if (c := r.get("max_checkpoint")) is not None and c >= best)
+    return next(reached, None)
 
 
 def run_row(folder: Path) -> dict:
@@ -118,6 +118,7 @@ def run_row(folder: Path) -> dict:
     model = folder / "model.zip"
     row = {k: run[k] for k in KEYS}
     figure11 = checkpoints_from_maze_0(agent)  # sparse logs -1: it has no checkpoints, so an empty cell
+    curves = read_tsv(agent_metrics.parent / "curves.tsv") if figure11 else None  # read only where a best is timed
     row.update(
         timesteps=agent["timesteps"],
         max_checkpoint_best=agent["best"]["max_checkpoint"] if figure11 else None,
@@ -136,11 +137,7 @@ def run_row(folder: Path) -> dict:
         # the mean over the sampled plays: the argmax can loop where the sampled policy walks on
         train_max_checkpoint_sampled=(ev["train"]["sampled"]["max_checkpoint"] or {}).get("mean") if ev else None,
         heldout_in_training=heldout_in_training(agent, ev),
-        timesteps_to_best=(
-            timesteps_to_best(read_tsv(agent_metrics.parent / "curves.tsv"), agent["best"]["max_checkpoint"])
-            if figure11
-            else None
-        ),  # the curve is read only where a best exists to time
+        timesteps_to_best=timesteps_to_best(curves, agent["best"]["max_checkpoint"]),
     )
     return row
 
