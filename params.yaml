@@ -37,6 +37,7 @@ task:
   start: first        # episodes begin at maze 0 (the paper's); random: at a train-split maze drawn per episode;
                       # frontier: at a maze drawn from 0 to the furthest the env has entered
   shaping: 0.0        # potential-based shaping gamma*Phi(s') - Phi(s), Phi = -||phi(s) - phi(goal)|| (0: off)
+  shaping_per_step: null # or shaping = this / the encoder's median distance between consecutive frames
   observe_state: false # the policy also sees phi(s), its own state's embedding
   observe_action: false # the policy also sees its previous action (none on a maze's first step)
   goal_checkpoints: false # each maze's last frame (the agent on its goal) is a checkpoint too (the paper: no)

@@ -138,6 +138,11 @@ class TaskParams(Section):
     shaping: float = Field(
         0.0, ge=0.0, le=100.0, description="potential-based shaping γΦ(s′) − Φ(s), Φ = −‖φ(s) − φ(goal)‖ (0: off)"
     )
+    shaping_per_step: float | None = Field(
+        None, gt=0.0, le=100.0,
+        description="shaping = this ÷ the encoder's median distance between consecutive frames: what a median "
+        "step towards the next checkpoint pays, alike for any encoder's scale (null: shaping as given)",
+    )  # fmt: skip
     observe_state: bool = Field(False, description="the policy also sees φ(s), its own state's embedding")
     observe_action: bool = Field(
         False, description="the policy also sees its own previous action (one-hot; none on a maze's first step)"
@@ -156,6 +161,14 @@ class TaskParams(Section):
     time_limit: int = Field(100, ge=1, le=100_000, description="steps allowed to the next checkpoint (sparse: goal)")
     goal_reward: float = Field(0.0, ge=0.0, description="embedding reward: extra pay per maze goal (the paper: none)")
     embed_batch: int = Field(4096, ge=1, le=1_000_000, description="frames per encoder call (memory, not results)")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.shaping > 0 and self.shaping_per_step is not None:
+            raise ValueError(
+                f"task.shaping = {self.shaping} and task.shaping_per_step = {self.shaping_per_step}: give one"
+            )
+        return self
 
 
 class AnalysisParams(Section):

@@ -256,7 +256,7 @@ def test_bad_input_names_the_value(demo_dirs, tmp_path):
         MazeSequenceEnv(seq, 1, "dense", enc)
     with pytest.raises(ValueError, match="needs an encoder"):
         MazeSequenceEnv(seq, 1, "embedding")
-    with pytest.raises(ValueError, match="task.shaping, task.observe_state and task.goal_frame need checkpoints"):
+    with pytest.raises(ValueError, match="task.shaping, task.shaping_per_step, task.observe_state and task.goal_frame"):
         MazeSequenceEnv(seq, 1, "sparse", task=TaskParams(shaping=1.0))
     with pytest.raises(ValueError, match=r"encoder returned shape \(1,\)"):
         MazeSequenceEnv(seq, 1, "embedding", lambda f: np.zeros(len(f), np.float32))

@@ -154,6 +154,26 @@ def test_shaping_telescopes_over_an_episode(demos_dirs):
     assert total == pytest.approx(base - 0.5 * start, abs=1e-6)
 
 
+def test_shaping_per_step_is_shaping_in_the_encoders_step_scale(demos_dirs):
+    """`shaping_per_step: x` pays as `shaping: x / step_distance`, step for step; both at once, or either
+    with the sparse reward, is an error that names the keys."""
+    _, demos = demos_dirs[8]
+    seq = MazeSequence.from_demos(demos, 8, 4)
+    per_step = MazeSequenceEnv(seq, 1, "embedding", exact, TaskParams(shaping_per_step=0.1))
+    assert per_step.shaping == 0.1 / per_step.step_distance and per_step.shaping > 0
+    given = MazeSequenceEnv(seq, 1, "embedding", exact, TaskParams(shaping=per_step.shaping))
+    per_step.reset(), given.reset()
+    for a in seq.expert_actions[:40]:
+        np.testing.assert_array_equal(per_step.step(np.array([a]))[1], given.step(np.array([a]))[1])
+    with pytest.raises(ValueError, match="task.shaping = 0.5 and task.shaping_per_step = 0.1: give one"):
+        TaskParams(shaping=0.5, shaping_per_step=0.1)
+    with pytest.raises(ValueError, match="task.shaping_per_step.*need checkpoints"):
+        MazeSequenceEnv(seq, 1, "sparse", task=TaskParams(shaping_per_step=0.1))
+    flat = lambda frames: np.zeros((len(frames), 2), np.float32)  # noqa: E731  (every frame one point)
+    with pytest.raises(ValueError, match="task.shaping_per_step: the step distance it scales by is 0.0"):
+        MazeSequenceEnv(seq, 1, "embedding", flat, TaskParams(shaping_per_step=0.1))
+
+
 def test_the_policy_sees_its_own_embedding_when_asked(tiny8, tmp_path):
     ds, demos, encoder = tiny8
     task = TaskParams(observe_state=True, time_limit=10)
@@ -245,7 +265,9 @@ def test_a_model_is_evaluated_under_the_reward_rule_it_was_trained_with(tiny8, t
     run = read_run_record(tmp_path / "model.zip")
     assert run["task"] == {"window": 2, "embedding_norm": "unit", "time_limit": 10}  # the rule; not where it starts
     played = trained_task(TaskParams(window=5, tau=3.0), run)  # params.yaml says otherwise: the model's rule wins
-    assert (played.window, played.embedding_norm, played.time_limit, played.tau) == (2, "unit", 10, 3.0)
+    assert (played.window, played.embedding_norm, played.time_limit, played.tau) == (2, "unit", 10, 1e-6)
+    shaped = trained_task(TaskParams(shaping=0.5), {**run, "task": {"shaping_per_step": 0.1}})
+    assert (shaped.shaping, shaped.shaping_per_step) == (0.0, 0.1)  # not both: the record's options, defaults else
     assert "task" not in run_record("tiny8", 8, "tdc", 4, TINY, False, 8, TaskParams())  # the paper's: as before
     for bad in ({"window": 0}, {"start": "random"}, ["window"]):
         with pytest.raises(AgentModelError, match="task record"):

@@ -1,7 +1,7 @@
 """The task's numba kernels against their specification (stages/task/reference.py), step for step:
 rewards, ends, observations, goal and state embeddings and infos over random mazes, actions, τ (given
-or a fraction of the step scale, on raw or unit embeddings), windows, starts, shaping, time limits,
-checkpoint spacings, the previous action observed or not, and both rewards."""
+or a fraction of the step scale, on raw or unit embeddings), windows, starts, shaping (given or per
+step scale), time limits, checkpoint spacings, the previous action observed or not, and both rewards."""
 
 import numpy as np
 import pytest
@@ -58,7 +58,7 @@ def same(kernel, ref, where):
     norm=st.sampled_from(["none", "unit"]),
     window=st.sampled_from([1, 1, 2, 5]),
     start=st.sampled_from(["first", "random", "frontier"]),
-    shaping=st.sampled_from([0.0, 0.0, 0.5]),
+    shaping=st.sampled_from([0.0, 0.0, 0.5, "per_step"]),
     observe_state=st.booleans(),
     observe_action=st.booleans(),
     goal_frame=st.booleans(),
@@ -75,15 +75,17 @@ def test_the_kernel_follows_the_reference(
     demos, mazes = worlds[size]
     seq = MazeSequence.from_demos(demos, size, every, goal_checkpoints=goal_checkpoints)
     embedding = reward == "embedding"
+    per_step = embedding and shaping == "per_step"
     task = TaskParams(
         tau=tau, tau_fraction=tau_fraction, embedding_norm=norm, window=window, start=start, time_limit=time_limit,
-        goal_reward=goal_reward, shaping=shaping if embedding else 0.0, observe_state=observe_state and embedding,
+        goal_reward=goal_reward, shaping=shaping if embedding and not per_step else 0.0,
+        shaping_per_step=0.2 if per_step else None, observe_state=observe_state and embedding,
         goal_frame=goal_frame and embedding, observe_action=observe_action,
     )  # fmt: skip
     encoder = exact if embedding else None
     env = MazeSequenceEnv(seq, 1, reward, encoder, task, gamma=0.9)
     ref = ReferenceTask(seq, mazes, reward, exact, task, gamma=0.9, seed=seed)
-    assert not embedding or env.tau == ref.tau
+    assert not embedding or (env.tau, env.shaping) == (ref.tau, ref.shaping)
     (obs, info), (r_obs, r_info) = env.reset(seed=seed), ref.reset()
     same((obs, np.zeros(1), np.zeros(1, bool), np.zeros(1, bool), info), (r_obs, 0.0, False, False, r_info), "reset")
     rng = np.random.default_rng(seed)

@@ -69,7 +69,8 @@ def schedules(params: AgentParams) -> dict:
 
 #: The task's reward rule, recorded where not the default (`run_record`) so that a model is evaluated under
 #: the rule it was trained with, whatever params.yaml the evaluate stage reads.
-RULE = ("tau", "tau_fraction", "embedding_norm", "window", "shaping", "goal_checkpoints", "time_limit", "goal_reward")
+RULE = ("tau", "tau_fraction", "embedding_norm", "window", "shaping", "shaping_per_step", "goal_checkpoints",
+        "time_limit", "goal_reward")  # fmt: skip
 #: What `maze_run` holds (`run_record`), and what a file must have to be read back.
 RUN_KEYS = ("dataset", "grid_size", "reward", "checkpoint_every", "policy", "bf16", "goal_dim", "learning_rate",
             "clip_range")  # fmt: skip
@@ -99,11 +100,14 @@ def run_record(
 
 def trained_task(task: TaskParams, run: dict) -> TaskParams:
     """`task` with what the model's policy sees and does as it was trained, and the reward rule it was
-    trained under where its file records one (a file without `task`: the paper's rule, or one written
-    before the record, takes `task`'s); AgentModelError on a record that is not a valid task."""
+    trained under where its file records one (the rule's options it lacks were the defaults; a file
+    without `task`: the paper's rule, or one written before the record, takes `task`'s);
+    AgentModelError on a record that is not a valid task."""
     rule = run.get("task", {})
     if not isinstance(rule, dict) or set(rule) - set(RULE):
         raise AgentModelError(f"the model's task record {rule!r}: a dict of {list(RULE)} only")
+    if "task" in run:
+        rule = {**{k: TaskParams.model_fields[k].default for k in RULE}, **rule}
     update = {
         "observe_state": bool(run.get("observe_state")),
         "observe_action": bool(run.get("observe_action")),

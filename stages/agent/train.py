@@ -474,7 +474,8 @@ def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetP
 
 
 def task_figures(env) -> dict:
-    """What the task paid by in this run: τ as used, the embedding's step scale it may derive from,
+    """What the task paid by in this run: τ and the shaping coefficient as used, the embedding's step
+    scale they may derive from,
     the mazes trained on and the furthest any env entered (a MazeSequenceEnv)."""
     embedding = env.encoder is not None
     return {
@@ -482,6 +483,7 @@ def task_figures(env) -> dict:
         "training_mazes": env.seq.num_mazes,
         "furthest_maze": int(env.episode[:, rule.FRONTIER].max()),
         "tau": env.tau if embedding else None,
+        "shaping": env.shaping if embedding else None,
         "step_distance": round(env.step_distance, 6) if embedding else None,
     }
 

@@ -14,7 +14,8 @@ Rewards (`reward=`):
                φ(next checkpoint)‖ (Ng et al. 1999: the optimal policy stays the same).
     φ is the encoder's embedding, or with `task.embedding_norm: unit` the embedding mean-centred
     (on the checkpoints' mean) and L2-normalised; `task.tau_fraction` sets τ from the encoder's own
-    median distance between consecutive frames (`MazeSequenceEnv.step_distance`).
+    median distance between consecutive frames (`MazeSequenceEnv.step_distance`), `task.shaping_per_step`
+    the shaping coefficient (per that distance).
 
 States the agent visits: the state after each action and, on a goal, the next maze's start state
 too (in the video the goal frame is followed by the next maze's first frame, and either may be a
@@ -134,9 +135,11 @@ class MazeSequenceEnv(VectorEnv):
             raise ValueError("reward = 'embedding' needs an encoder (frames uint8[N, W, W, 3] -> float32[N, d])")
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r}: must be a positive integer")
-        if reward == "sparse" and (task.shaping > 0 or task.observe_state or task.goal_frame):
+        wants_shaping = task.shaping > 0 or task.shaping_per_step is not None
+        if reward == "sparse" and (wants_shaping or task.observe_state or task.goal_frame):
             raise ValueError(
-                "task.shaping, task.observe_state and task.goal_frame need checkpoints: not with the sparse reward"
+                "task.shaping, task.shaping_per_step, task.observe_state and task.goal_frame need checkpoints: "
+                "not with the sparse reward"
             )
         self.seq, self.reward_kind, self._embedding, self.task = sequence, reward, reward == "embedding", task
         self.gamma = float(gamma)
@@ -145,7 +148,8 @@ class MazeSequenceEnv(VectorEnv):
         self.metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
         self.batch = MazeBatch(n, w, NO_TRUNCATION)
 
-        self.tau = task.tau
+        #: τ and the shaping coefficient as used (`tau_fraction`, `shaping_per_step` scale them to the encoder)
+        self.tau, self.shaping = task.tau, task.shaping
         grid = spaces.Box(0, 255, (w, w, 3), dtype=np.uint8)
         #: the world's action of each of the policy's (`task.actions`); None: the identity, all seven
         self.action_set = None if task.actions == "all" else np.array(ACTION_SETS[task.actions], np.int64)
@@ -160,9 +164,9 @@ class MazeSequenceEnv(VectorEnv):
                 encoder = unit_encoder(encoder, centre)
             self.encoder, self.dim = encoder, checkpoint_emb.shape[1]
             if task.tau_fraction is not None:
-                if not np.isfinite(self.step_distance):
-                    raise ValueError("task.tau_fraction: the sequence has no consecutive frames to set tau from")
-                self.tau = task.tau_fraction * self.step_distance
+                self.tau = task.tau_fraction * self._scale("task.tau_fraction")
+            if task.shaping_per_step is not None:
+                self.shaping = task.shaping_per_step / self._scale("task.shaping_per_step")
             # One extra row of zeros: the "goal" once every checkpoint is behind.
             self.checkpoint_emb = np.vstack([checkpoint_emb, np.zeros((1, self.dim), np.float32)])
             # The cache starts with the checkpoints' own states, so that the agent
@@ -197,8 +201,8 @@ class MazeSequenceEnv(VectorEnv):
         self._potential = np.zeros(n)  # shaping's Φ of each env's current state
         self._last_action = np.full(n, -1, np.int64)  # the policy's, −1 on a maze's first step (observe_action)
         # What the step reads of `task` beyond the kernels' rule (plain attributes: a step is ~16 µs).
-        self._shaping, self._goal_frame, self._observe_action = task.shaping, task.goal_frame, task.observe_action
-        self._uses_state = self._embedding and (task.observe_state or task.shaping > 0)
+        self._shaping, self._goal_frame, self._observe_action = self.shaping, task.goal_frame, task.observe_action
+        self._uses_state = self._embedding and (task.observe_state or self.shaping > 0)
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
         # Each maze's start state as `MazeBatch.load` takes it (x, y, direction, number of doors), and
@@ -245,13 +249,23 @@ class MazeSequenceEnv(VectorEnv):
     @cached_property
     def step_distance(self) -> float:
         """The median ‖φ(frame) − φ(next frame)‖ over the sequence's consecutive-frame sample: the
-        embedding's own scale, what `task.tau_fraction` is a fraction of (NaN without a sample)."""
+        embedding's own scale, which `task.tau_fraction` and `task.shaping_per_step` are multiples of
+        (NaN without a sample)."""
         pairs = self.seq.consecutive_obs
         if self.encoder is None or len(pairs) == 0:
             return float("nan")
         frames = pairs.reshape(-1, *pairs.shape[2:])
         emb = check_embeddings(self.encoder(frames), len(frames), "consecutive frames", self.dim)
         return float(np.median(np.linalg.norm(emb[0::2] - emb[1::2], axis=1)))
+
+    def _scale(self, key: str) -> float:
+        """`step_distance`, for the option `key` that is a multiple of it: an error where there is none."""
+        if not self.step_distance > 0:  # NaN without a sample; 0 where consecutive frames embed alike
+            raise ValueError(
+                f"{key}: the step distance it scales by is {self.step_distance} (no consecutive frames, "
+                "or an encoder that maps them to one point)"
+            )
+        return self.step_distance
 
     # ------------------------------------------------------------ state
 

@@ -14,7 +14,8 @@ to the furthest this env has entered in any episode (`start: frontier`). With `s
 also pays shaping·(γΦ(s′) − Φ(s)), Φ(s) = −‖φ(s) − φ(next checkpoint)‖ (0 with none left or once
 terminated; a restart step pays nothing). φ is the encoder's embedding, mean-centred on the
 checkpoints' mean and L2-normalised under `embedding_norm: unit`; `tau_fraction` makes τ that
-fraction of the median ‖φ(t) − φ(t + 1)‖ over the sequence's consecutive-frame sample.
+fraction of the median ‖φ(t) − φ(t + 1)‖ over the sequence's consecutive-frame sample, and
+`shaping_per_step` makes shaping that number divided by it.
 With `observe_action` the observation also holds the step's action one-hot, zeros where the agent stands
 at a maze's start (a new episode, or the maze after a goal).
 """
@@ -42,7 +43,7 @@ class ReferenceTask:
         self.seq, self.mazes, self.embedding, self.task = seq, mazes, reward == "embedding", task
         self.gamma, self.seed, self.episodes = gamma, seed, 0
         self.goal_pay = task.goal_reward if self.embedding else 1.0
-        self.tau = task.tau
+        self.tau, self.shaping = task.tau, task.shaping
         if self.embedding:
             raw = encoder(seq.checkpoint_obs)
             self.encoder = encoder
@@ -50,10 +51,13 @@ class ReferenceTask:
                 centre = raw.mean(axis=0)
                 self.encoder = lambda frames: unit(encoder(frames), centre)
             self.checkpoint_emb = self.encoder(seq.checkpoint_obs)
+            pairs = seq.consecutive_obs
+            emb = self.encoder(pairs.reshape(-1, *pairs.shape[2:]))
+            step = float(np.median(np.linalg.norm(emb[0::2] - emb[1::2], axis=1)))
             if task.tau_fraction is not None:
-                pairs = seq.consecutive_obs
-                emb = self.encoder(pairs.reshape(-1, *pairs.shape[2:]))
-                self.tau = task.tau_fraction * float(np.median(np.linalg.norm(emb[0::2] - emb[1::2], axis=1)))
+                self.tau = task.tau_fraction * step
+            if task.shaping_per_step is not None:
+                self.shaping = task.shaping_per_step / step
             # A checkpoint's own state gets the checkpoint's embedding, as in the task's cache.
             self.known = {(int(m), o.tobytes()): e for m, o, e in
                           zip(seq.checkpoint_maze, seq.checkpoint_obs, self.checkpoint_emb)}  # fmt: skip
@@ -89,7 +93,7 @@ class ReferenceTask:
 
     def phi_potential(self, obs) -> float:
         """Φ(s) = −‖φ(s) − φ(next checkpoint)‖, 0 when none is left (or no shaping)."""
-        if not self.embedding or self.task.shaping == 0 or self.pointer >= self.seq.num_checkpoints:
+        if not self.embedding or self.shaping == 0 or self.pointer >= self.seq.num_checkpoints:
             return 0.0
         d = self.phi(obs).astype(np.float64) - self.checkpoint_emb[self.pointer]
         return -float(np.sqrt((d * d).sum()))
@@ -135,7 +139,7 @@ class ReferenceTask:
                 self.pointer = max(self.pointer, int(self.seq.first_checkpoint[self.m]))
         self.obs = visited[-1]
         potential = 0.0 if terminated else self.phi_potential(self.obs)
-        reward += self.task.shaping * (self.gamma * potential - self.potential)
+        reward += self.shaping * (self.gamma * potential - self.potential)
         self.potential = potential
         self.idle = 0 if progress else self.idle + 1
         truncated = not terminated and self.idle >= self.task.time_limit
