@@ -474,9 +474,8 @@ def agent_metrics(rows: list[dict], expert_length: np.ndarray, dataset: DatasetP
 
 
 def task_figures(env) -> dict:
-    """What the task paid by in this run: τ and the shaping coefficient as used, the embedding's step
-    scale they may derive from,
-    the mazes trained on and the furthest any env entered (a MazeSequenceEnv)."""
+    """What the task paid by in this run: τ and the shaping coefficient as used, the embedding's step scale
+    they may derive from, the mazes trained on and the furthest any env entered (a MazeSequenceEnv)."""
     embedding = env.encoder is not None
     return {
         "start": env.task.start,

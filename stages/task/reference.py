@@ -51,13 +51,14 @@ class ReferenceTask:
                 centre = raw.mean(axis=0)
                 self.encoder = lambda frames: unit(encoder(frames), centre)
             self.checkpoint_emb = self.encoder(seq.checkpoint_obs)
-            pairs = seq.consecutive_obs
-            emb = self.encoder(pairs.reshape(-1, *pairs.shape[2:]))
-            step = float(np.median(np.linalg.norm(emb[0::2] - emb[1::2], axis=1)))
-            if task.tau_fraction is not None:
-                self.tau = task.tau_fraction * step
-            if task.shaping_per_step is not None:
-                self.shaping = task.shaping_per_step / step
+            if task.tau_fraction is not None or task.shaping_per_step is not None:
+                pairs = seq.consecutive_obs
+                emb = self.encoder(pairs.reshape(-1, *pairs.shape[2:]))
+                step = float(np.median(np.linalg.norm(emb[0::2] - emb[1::2], axis=1)))
+                if task.tau_fraction is not None:
+                    self.tau = task.tau_fraction * step
+                if task.shaping_per_step is not None:
+                    self.shaping = task.shaping_per_step / step
             # A checkpoint's own state gets the checkpoint's embedding, as in the task's cache.
             self.known = {(int(m), o.tobytes()): e for m, o, e in
                           zip(seq.checkpoint_maze, seq.checkpoint_obs, self.checkpoint_emb)}  # fmt: skip
