@@ -201,7 +201,7 @@ class MazeSequenceEnv(VectorEnv):
         self._potential = np.zeros(n)  # shaping's Φ of each env's current state
         self._last_action = np.full(n, -1, np.int64)  # the policy's, −1 on a maze's first step (observe_action)
         # What the step reads of `task` beyond the kernels' rule (plain attributes: a step is ~16 µs).
-        self._shaping, self._goal_frame, self._observe_action = self.shaping, task.goal_frame, task.observe_action
+        self._goal_frame, self._observe_action = task.goal_frame, task.observe_action
         self._uses_state = self._embedding and (task.observe_state or self.shaping > 0)
         self._all = np.ones(n, dtype=np.bool_)
         self._all.flags.writeable = False  # the infos' "every env" mask: shared, so read-only
@@ -397,7 +397,7 @@ class MazeSequenceEnv(VectorEnv):
         chosen = as_actions(actions, self.num_envs)
         actions = self.world_actions(chosen)
         n, c, embedding = self.num_envs, self.cache, self._embedding
-        restarted = self._autoreset.copy() if self._shaping else None
+        restarted = self._autoreset.copy() if self.shaping else None
         # Fresh outputs (as SyncVectorEnv's), packed: rewards, terminations, infos are rows of these.
         scores, counts, endings = np.empty((2, n)), np.empty((6, n), np.int64), np.empty((3, n), np.bool_)
         grid = np.empty(self._grid_shape, np.uint8)
@@ -417,9 +417,9 @@ class MazeSequenceEnv(VectorEnv):
         obs = {"grid": grid, "goal": goal} if embedding else {"grid": grid}
         if self._uses_state:
             phi = self.state_embeddings()
-            if self._shaping:
+            if self.shaping:
                 potential = np.where(endings[OUT_TERMINATED], 0.0, self._potentials(phi))
-                shaped = self._shaping * (self.gamma * potential - self._potential)
+                shaped = self.shaping * (self.gamma * potential - self._potential)
                 scores[REWARD] += np.where(restarted, 0.0, shaped)  # a restart step pays nothing
                 self._potential[:] = potential
             if self.task.observe_state:
