@@ -20,6 +20,9 @@ observation: the W·W·3 encoded grid as a float vector), on `mazes` mazes drawn
 - Both on each representation as it is and `<kind>_centred`: less its mean over the split's
   drawn mazes' frames before the cosine, as the paper's public embedding network mean-centres
   and L2-normalises φ (normalising alone leaves the cosine unchanged; centring does not).
+- `state_separation`: on the drawn test mazes, each encoder's smallest Euclidean distance between
+  two different states of one maze, against which the agent's checkpoint threshold τ reads: below
+  it, a checkpoint pays in its own state alone.
 
     python -m stages.analysis maze16_10k          # what `dvc repro` runs
 
@@ -35,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import torch
 from tqdm import tqdm
 
 from stages import paper
@@ -47,6 +51,7 @@ from stages.params import AnalysisParams, DatasetParams, load_params, stage_pars
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Panel, Series, line_panels, trajectories_png
 from stages.records import Frames, read_frames, read_mazes, read_pairs
+from stages.world.maze import OBJ_AGENT, OBJ_EMPTY, OBJ_GOAL, with_agent
 
 BASE = (*KINDS, "raw")  # every encoder's embedding, and the frame's own pixels
 CENTRED = "_centred"
@@ -139,6 +144,38 @@ def pair_set_figures(emb: Embedded, frames: Frames, first_frame: np.ndarray, a: 
     return out
 
 
+def maze_states(start: np.ndarray, video: np.ndarray) -> np.ndarray:
+    """The distinct frames of one maze that an agent can show: on each floor or goal cell facing any
+    way with the doors as at the start (`start`, its first frame), and each frame of its video."""
+    floor = start.copy()
+    floor[floor[..., 0] == OBJ_AGENT] = (OBJ_EMPTY, 0, 0)
+    cells = np.argwhere((floor[..., 0] == OBJ_EMPTY) | (floor[..., 0] == OBJ_GOAL))
+    states = np.concatenate([with_agent(floor, cells), video])
+    return np.unique(states.reshape(len(states), -1), axis=0).reshape(-1, *states.shape[1:])
+
+
+def state_separation(frames: Frames, first_frame: np.ndarray, lengths: np.ndarray, mazes: np.ndarray, encoders) -> dict:
+    """Does a checkpoint reward at τ tell states apart? Per encoder, the smallest Euclidean distance
+    between the embeddings of two different states of one maze (`maze_states`), and the median
+    distance between consecutive frames for scale. With τ below the smallest, the reward pays a
+    checkpoint's exact state alone, whichever the encoder."""
+    videos = [frames.obs[first_frame[m] : first_frame[m] + lengths[m]] for m in mazes]
+    states = [maze_states(v[0], v) for v in videos]
+    out = {"mazes": len(mazes), "states": int(sum(len(s) for s in states))}
+    for kind, encoder in encoders.items():
+        closest = np.inf
+        for z in np.split(encoder(np.concatenate(states)), np.cumsum([len(s) for s in states])[:-1]):
+            z = torch.from_numpy(z.astype(np.float64))
+            d = torch.cdist(z, z, compute_mode="donot_use_mm_for_euclid_dist")  # exact, not via the Gram matrix
+            closest = min(closest, float(d.fill_diagonal_(float("inf")).min()))
+        steps = [np.linalg.norm(np.diff(encoder(v).astype(np.float64), axis=0), axis=1) for v in videos]
+        out[kind] = {
+            "closest_states": float(f"{closest:.6g}"),
+            "consecutive_median": float(f"{np.median(np.concatenate(steps)):.6g}"),
+        }
+    return out
+
+
 def analyse_split(
     frames: Frames, first_frame: np.ndarray, lengths: np.ndarray, mazes: np.ndarray, task_pairs, encoders,
     params: AnalysisParams, rng: np.random.Generator,
@@ -209,6 +246,7 @@ def run_analysis(
         metrics[split] = figures
         if split == "test":
             plots = (emb, a_in, b_in, mazes[: params.pca_mazes])
+            metrics["state_separation"] = state_separation(frames, first_frame, lengths, mazes, encoders)
     metrics["paper_table2"] = paper.TABLE2[dataset.grid_size]
     metrics["params"] = params.model_dump()
 

@@ -398,6 +398,27 @@ def share_of_paper_budget(params: Params) -> str:
     return f"{sum(seen) / (len(seen) * BUDGET['encoder_epochs'] * BUDGET['train_pairs']):.0%}"
 
 
+def separation_reading(params: Params, root: Path) -> list[str]:
+    """Whether τ pays a checkpoint's exact state alone, from each analysis's closest two states of a maze."""
+    tau, seen = params.task.tau, []
+    for name in params.datasets:
+        sep = (load(DatasetPaths(name, root).analysis_reports / "metrics.json") or {}).get("state_separation")
+        if sep:
+            seen.append((name, {kind: sep[kind]["closest_states"] for kind in ("tdc", "vae")}))
+    if not seen:
+        return []
+    apart = ", ".join(f"{name} TDC {fmt(c['tdc'])}, VAE {fmt(c['vae'])}" for name, c in seen)
+    if all(v > tau for _, c in seen for v in c.values()):
+        return [
+            f"- With τ = {tau:g} a checkpoint pays only in its exact state under either encoder: the closest two "
+            f"different states of a test maze are far more than τ apart in each embedding ({apart}). So the TDC "
+            "and the VAE differ in what the policy's goal input tells it, not in the reward: a VAE that places "
+            "the agent (`vae.agent_weight`) is a far stronger baseline than one whose latent ignores it."
+        ]
+    return [f"- With τ = {tau:g} some encoder pays a checkpoint in a state other than its own: the closest two "
+            f"different states of a test maze are {apart} apart, and some are within τ."]  # fmt: skip
+
+
 def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) -> str:
     """A short reading of where we agree with the paper and why we differ, from the numbers (`budget`:
     the paper-budget runs' agent summaries, by what they were made with)."""
@@ -446,13 +467,8 @@ def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) 
         if (runs := root / EXPERIMENTS / grid / "runs.tsv").exists():
             out += seed_grid_reading(read_runs(runs), {"paper": "paper's"}.get(budget_name, budget_name) + " budget",
                                      params)  # fmt: skip
-    if params.task.tau_fraction is None and params.task.tau <= 1e-3:
-        out.append(
-            f"- With τ = {params.task.tau:g} a checkpoint pays only in its exact state under either encoder (unless "
-            "an encoder maps two states to one point), so the TDC and the VAE differ in what the policy's goal input "
-            "tells it, not in the reward: a VAE that places the agent (`vae.agent_weight`) is a far stronger "
-            "baseline than one whose latent ignores it."
-        )
+    if params.task.tau_fraction is None:
+        out += separation_reading(params, root)
     if params.demos.random_prefix == 0:
         out.append(
             "- Our expert is BFS-optimal (`demos.random_prefix: 0`; the paper's code walked 10 random steps first), "

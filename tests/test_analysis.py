@@ -6,10 +6,14 @@ import numpy as np
 import pytest
 from tiny import write_demos, write_encoder
 
-from stages.analysis import REPRESENTATIONS, correlations, distance_matrices, run_analysis, triangle_fraction
+from stages.analysis import (
+    REPRESENTATIONS, correlations, distance_matrices, maze_states, run_analysis, state_separation, triangle_fraction,
+)  # fmt: skip
 from stages.encoders import EncoderFileError
 from stages.pairs import run_pairs
 from stages.params import AnalysisParams, DatasetParams, PairsParams, SplitSizes
+from stages.records import read_frames, read_mazes
+from stages.world.maze import OBJ_AGENT, OBJ_EMPTY, OBJ_GOAL
 
 TINY = AnalysisParams(mazes=3, triplets_per_maze=500, pairs=400, pca_mazes=2)
 
@@ -91,12 +95,44 @@ def test_a_tiny_run_writes_every_figure_and_repeats_itself(world, tmp_path):
         assert s["rho"]["within_maze"]["same_maze_pairs"] == TINY.pairs
     assert m["test"]["rho"]["pair_task"]["pairs"] == 300 and m["test"]["rho"]["pair_task"]["max_dt"] <= 10
     assert m["paper_table2"] == {"k": 1.0, "rho_emb": 0.739, "rho_raw": 0.314}
+    sep = m["state_separation"]
+    assert sep["mazes"] == 3 and sep["states"] > 0 and set(sep) == {"mazes", "states", "tdc", "vae"}
+    assert sep["tdc"]["closest_states"] >= 0 and sep["vae"]["consecutive_median"] > 0
     analyse(world, tmp_path / "b")
     # Centring changes what the cosine sees (the paper's code centres φ): not the same figures.
     assert m["test"]["rho"]["within_maze"]["tdc"] != m["test"]["rho"]["within_maze"]["tdc_centred"]
     for name in ("metrics.json", "distance_vs_time.tsv", "distance_vs_time.png", "pca.png"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     assert json.loads((tmp_path / "a/metrics.json").read_text()) == m
+
+
+def test_maze_states_are_every_pose_on_the_floor_and_every_video_frame_once(world):
+    _, root, _ = world
+    frames = read_frames(root / "demos/frames.parquet")
+    first = read_mazes(root / "demos/mazes.parquet").first_frame.to_numpy()
+    video = frames.obs[first[2] : first[3]]
+    states = maze_states(video[0], video)
+    flat = states.reshape(len(states), -1)
+    assert len(np.unique(flat, axis=0)) == len(states)  # distinct
+    assert {v.tobytes() for v in video} <= {s.tobytes() for s in states}
+    assert ((states[..., 0] == OBJ_AGENT).sum(axis=(1, 2)) == 1).all()
+    floor = ((video[0][..., 0] == OBJ_EMPTY) | (video[0][..., 0] == OBJ_GOAL)).sum() + 1  # and the start cell
+    on_floor = {s.tobytes() for s in states} - {v.tobytes() for v in video}
+    assert 4 * floor - len(video) <= len(on_floor) < 4 * floor  # the video's frames with doors shut are among them
+
+
+def test_state_separation_finds_states_an_encoder_confuses(world):
+    _, root, _ = world
+    frames = read_frames(root / "demos/frames.parquet")
+    first = read_mazes(root / "demos/mazes.parquet").first_frame.to_numpy()
+    lengths = np.diff(np.append(first, len(frames)))
+    pixels = lambda obs: obs.reshape(len(obs), -1).astype(np.float32)  # noqa: E731
+    blind = lambda obs: pixels(obs[..., :2])  # noqa: E731  (no direction channel: the turned twins coincide)
+    sep = state_separation(frames, first, lengths, np.array([0, 4]), {"pixels": pixels, "blind": blind})
+    assert sep["mazes"] == 2 and sep["states"] > 8
+    assert sep["pixels"]["closest_states"] == 1.0  # a quarter turn: one direction code apart
+    assert sep["blind"]["closest_states"] == 0.0
+    assert sep["pixels"]["consecutive_median"] > 0
 
 
 def test_a_missing_wrong_size_or_wrong_kind_encoder_is_named(world, tmp_path):

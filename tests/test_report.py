@@ -151,3 +151,20 @@ def test_table_2_gives_each_pair_set_as_is_and_centred_and_names_the_nearest_to_
     # 0.739: nearest is the pair task vs b − a, centred (0.7), not the BFS sets' 0.8 or 0.6.
     assert "The paper's ρ_emb is nearest to our maze8_1k: pair task, vs b − a, centred (0.7 against 0.739)." in text
     assert summary["rho_emb"] == {"maze8_1k": 0.5}
+
+
+def test_the_reading_says_whether_tau_pays_exact_states_alone_from_the_analyses(tmp_path):
+    params = load_params("params.yaml")  # τ = 1e-6
+    sep = lambda tdc, vae: {"test": {"k": {}}, "state_separation": {  # noqa: E731
+        "mazes": 2, "states": 9, "tdc": {"closest_states": tdc}, "vae": {"closest_states": vae}}}  # fmt: skip
+    write_json(tmp_path / "reports/analysis/maze8_1k/metrics.json", sep(1.39, 0.117))
+    run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    assert "a checkpoint pays only in its exact state under either encoder" in text
+    assert "(maze8_1k TDC 1.39, VAE 0.117)" in text
+    write_json(tmp_path / "reports/analysis/maze16_1k/metrics.json", sep(2.0, 0.0))  # two states at one point
+    run_report(params, tmp_path)
+    text = (tmp_path / "reports/report.md").read_text()
+    assert "exact state under either encoder" not in text
+    assert "some encoder pays a checkpoint in a state other than its own" in text
+    assert "maze8_1k TDC 1.39, VAE 0.117, maze16_1k TDC 2, VAE 0" in text

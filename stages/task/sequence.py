@@ -17,7 +17,7 @@ import numpy as np
 from stages.errors import BadFileError, MissingFileError
 from stages.records import Frames, read_frames, read_mazes, select_mazes
 from stages.task.cache import state_keys
-from stages.world.maze import COLOR_RED, DIR_TO_VEC, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, OBJ_EMPTY, OBJ_GOAL, read_pose
+from stages.world.maze import DIR_TO_VEC, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, OBJ_EMPTY, OBJ_GOAL, read_pose, with_agent
 
 
 def start_room_states(seq: MazeSequence, m: int, whole_room: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -41,12 +41,9 @@ def start_room_states(seq: MazeSequence, m: int, whole_room: bool = True) -> tup
             if 0 <= nxt[0] < w and 0 <= nxt[1] < w and walkable[nxt] and nxt not in seen:
                 seen.add(nxt)
                 todo.append(nxt)
+    frames = with_agent(floor, sorted(seen))
     cells = np.repeat(np.array(sorted(seen), dtype=np.int64), 4, axis=0)
-    direction = np.tile(np.arange(4, dtype=np.int64), len(seen))
-    frames = np.repeat(floor[None], len(cells), axis=0)
-    frames[np.arange(len(cells)), cells[:, 0], cells[:, 1]] = np.stack(
-        [np.full(len(cells), OBJ_AGENT), np.full(len(cells), COLOR_RED), direction], axis=1
-    )
+    direction = np.tile(np.arange(4, dtype=np.int64), len(seen))  # with_agent's order
     keys = state_keys(np.full(len(cells), m), np.zeros(len(cells), np.int64), cells, direction, w)
     return keys, frames
 

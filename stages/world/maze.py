@@ -86,6 +86,18 @@ class MazeLayout:
         return grid
 
 
+def with_agent(floor: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """uint8[4·N, W, W, 3]: the frame `floor` (no agent on it) with the agent on each of `cells`
+    (int[N, 2]) facing each of the four directions in turn."""
+    cells = np.repeat(np.asarray(cells, dtype=np.int64).reshape(-1, 2), 4, axis=0)
+    direction = np.tile(np.arange(4, dtype=np.int64), len(cells) // 4)
+    frames = np.repeat(floor[None], len(cells), axis=0)
+    frames[np.arange(len(cells)), cells[:, 0], cells[:, 1]] = np.stack(
+        [np.full(len(cells), OBJ_AGENT), np.full(len(cells), COLOR_RED), direction], axis=1
+    )
+    return frames
+
+
 def read_pose(obs: np.ndarray, door_xy: np.ndarray, num_doors) -> tuple[np.ndarray, ...]:
     """What full observations show of the agent: x, y, direction and the open-door mask.
 
