@@ -415,8 +415,8 @@ def separation_reading(params: Params, root: Path) -> list[str]:
             "and the VAE differ in what the policy's goal input tells it, not in the reward: a VAE that places "
             "the agent (`vae.agent_weight`) is a far stronger baseline than one whose latent ignores it."
         ]
-    return [f"- With τ = {tau:g} some encoder pays a checkpoint in a state other than its own: the closest two "
-            f"different states of a test maze are {apart} apart, and some are within τ."]  # fmt: skip
+    return [f"- With τ = {tau:g} a checkpoint can pay in a state other than its own: an encoder puts two different "
+            f"states of a test maze within τ of each other (the closest: {apart})."]  # fmt: skip
 
 
 def reading(summary: dict, budget: dict[str, dict], params: Params, root: Path) -> str:

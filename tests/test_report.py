@@ -166,5 +166,5 @@ def test_the_reading_says_whether_tau_pays_exact_states_alone_from_the_analyses(
     run_report(params, tmp_path)
     text = (tmp_path / "reports/report.md").read_text()
     assert "exact state under either encoder" not in text
-    assert "some encoder pays a checkpoint in a state other than its own" in text
+    assert "a checkpoint can pay in a state other than its own" in text
     assert "maze8_1k TDC 1.39, VAE 0.117, maze16_1k TDC 2, VAE 0" in text

@@ -41,9 +41,9 @@ def start_room_states(seq: MazeSequence, m: int, whole_room: bool = True) -> tup
             if 0 <= nxt[0] < w and 0 <= nxt[1] < w and walkable[nxt] and nxt not in seen:
                 seen.add(nxt)
                 todo.append(nxt)
-    frames = with_agent(floor, sorted(seen))
-    cells = np.repeat(np.array(sorted(seen), dtype=np.int64), 4, axis=0)
-    direction = np.tile(np.arange(4, dtype=np.int64), len(seen))  # with_agent's order
+    cells = np.array(sorted(seen), dtype=np.int64)
+    frames = with_agent(floor, cells)
+    cells, direction = np.repeat(cells, 4, axis=0), np.tile(np.arange(4, dtype=np.int64), len(cells))  # its order
     keys = state_keys(np.full(len(cells), m), np.zeros(len(cells), np.int64), cells, direction, w)
     return keys, frames
 
