@@ -162,13 +162,15 @@ def state_separation(frames: Frames, first_frame: np.ndarray, lengths: np.ndarra
     videos = [frames.obs[first_frame[m] : first_frame[m] + lengths[m]] for m in mazes]
     states = [maze_states(v[0], v) for v in videos]
     out = {"mazes": len(mazes), "states": int(sum(len(s) for s in states))}
+    parts = states + videos  # one encoder call a kind; the videos again, in time order, for the steps
     for kind, encoder in encoders.items():
+        z = np.split(encoder(np.concatenate(parts)).astype(np.float64), np.cumsum([len(x) for x in parts])[:-1])
         closest = np.inf
-        for z in np.split(encoder(np.concatenate(states)), np.cumsum([len(s) for s in states])[:-1]):
-            z = torch.from_numpy(z.astype(np.float64))
-            d = torch.cdist(z, z, compute_mode="donot_use_mm_for_euclid_dist")  # exact, not via the Gram matrix
+        for zs in z[: len(states)]:
+            zs = torch.from_numpy(zs)
+            d = torch.cdist(zs, zs, compute_mode="donot_use_mm_for_euclid_dist")  # exact, not via the Gram matrix
             closest = min(closest, float(d.fill_diagonal_(float("inf")).min()))
-        steps = [np.linalg.norm(np.diff(encoder(v).astype(np.float64), axis=0), axis=1) for v in videos]
+        steps = [np.linalg.norm(np.diff(zv, axis=0), axis=1) for zv in z[len(states) :]]
         out[kind] = {
             "closest_states": float(f"{closest:.6g}"),
             "consecutive_median": float(f"{np.median(np.concatenate(steps)):.6g}"),

@@ -404,10 +404,10 @@ def separation_reading(params: Params, root: Path) -> list[str]:
     for name in params.datasets:
         sep = (load(DatasetPaths(name, root).analysis_reports / "metrics.json") or {}).get("state_separation")
         if sep:
-            seen.append((name, {kind: sep[kind]["closest_states"] for kind in ("tdc", "vae")}))
+            seen.append((name, {kind: sep[kind]["closest_states"] for kind in KINDS}))
     if not seen:
         return []
-    apart = ", ".join(f"{name} TDC {fmt(c['tdc'])}, VAE {fmt(c['vae'])}" for name, c in seen)
+    apart = ", ".join(f"{name} " + ", ".join(f"{k.upper()} {fmt(v)}" for k, v in c.items()) for name, c in seen)
     if all(v > tau for _, c in seen for v in c.values()):
         return [
             f"- With τ = {tau:g} a checkpoint pays only in its exact state under either encoder: the closest two "
