@@ -144,6 +144,7 @@ agent:
     channels: null      # the net's widths; null = its own (patch, conv: [32, 64]; paper: [64, 128, 256])
     hidden: null        # the grid features; null = the net's own (patch, conv: 128; paper: 512)
     goal_input: concat  # the goal's features beside the grid's; gru: the goal sets a GRU cell's state (the paper)
+                        # none: no goal input, the checkpoint reward alone (a control)
     goal_features: 64   # (concat) the goal's width
     goal_norm: none     # the goal raw, as the encoder gives it; unit: mean-centred and L2-normalised, as the
                         # paper's embedding network outputs it (README, Agents)

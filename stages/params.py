@@ -197,9 +197,10 @@ class PolicyParams(Section):
     )
     hidden: int | None = Field(None, ge=1, le=65536, description="flatten → Linear → this; null = the net's own")
     goal_features: int = Field(64, ge=1, le=65536, description="goal_input concat: the goal's Linear → this")
-    goal_input: Literal["concat", "gru"] = Field(
+    goal_input: Literal["concat", "gru", "none"] = Field(
         "concat",
-        description="concat: goal features beside the grid's; gru: the goal sets a GRU cell's state (the paper)",
+        description="concat: goal features beside the grid's; gru: the goal sets a GRU cell's state (the paper); "
+        "none: no goal input (a control)",
     )
     goal_norm: Literal["none", "unit"] = Field("unit", description="unit: mean-centred, L2-normalised (the paper's)")
     view: Literal["grid", "egocentric"] = Field(
@@ -358,6 +359,11 @@ class Params(Section):
         for name in self.datasets:
             if not name.replace("_", "").replace("-", "").isalnum():
                 raise ValueError(f"datasets.{name}: names may hold letters, digits, '_' and '-' only")
+        if self.task.observe_state and self.agent.policy.goal_input == "none":
+            raise ValueError(
+                "task.observe_state = true and agent.policy.goal_input = 'none': the policy reads the state's "
+                "embedding beside the goal's only"
+            )
         unknown = [name for name in self.agent.datasets if name not in self.datasets]
         if unknown:
             raise ValueError(f"agent.datasets: {unknown} not in datasets; known: {sorted(self.datasets)}")

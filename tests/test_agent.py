@@ -106,7 +106,7 @@ NET_VARIANTS = [
     dict(net="patch"), dict(net="conv"), dict(net="paper"), dict(net="patch", goal_input="gru"),
     dict(net="paper", goal_input="gru", goal_norm="unit"), dict(net="patch", goal_frame=True),
     dict(net="conv", goal_frame=True), dict(net="patch", view="egocentric"),
-    dict(net="paper", view="egocentric", goal_frame=True),
+    dict(net="paper", view="egocentric", goal_frame=True), dict(net="patch", goal_input="none"),
 ]  # fmt: skip
 
 
@@ -123,8 +123,36 @@ def test_the_extractor_in_bf16_is_the_fp32_one_rounded(kw):
     obs = random_obs()
     out = bf16(obs)
     hidden = 512 if kw["net"] == "paper" else 128
-    assert out.dtype == torch.float32 and out.shape == (4, hidden + (64 if kw.get("goal_input") != "gru" else 0))
+    goal = 64 if kw.get("goal_input", "concat") == "concat" else 0
+    assert out.dtype == torch.float32 and out.shape == (4, hidden + goal)
     torch.testing.assert_close(out, fp32(obs), atol=0.05, rtol=0.05)
+
+
+def test_with_no_goal_input_the_extractor_reads_the_grid_alone():
+    from stages.agent.policy import GridGoalExtractor
+
+    torch.manual_seed(0)
+    extractor = GridGoalExtractor(grid_goal_space(), goal_input="none")
+    assert extractor.features_dim == 128 and extractor.goal_net is None
+    obs = random_obs()
+    other = {**obs, "goal": torch.randn_like(obs["goal"])}
+    assert torch.equal(extractor(obs), extractor(other))
+    assert torch.equal(extractor(obs), extractor.fc(extractor.grid_features(obs)))
+
+
+def test_with_no_goal_input_tdc_and_vae_agents_of_one_seed_are_the_same_run(world, tmp_path):
+    """Both tiny encoders pay a checkpoint in its own state alone, so the reward does not tell them apart."""
+    params = TINY.model_copy(update=dict(policy=TINY.policy.model_copy(update={"goal_input": "none"})))
+    ds, demos, encoders = world[8]
+    runs = {}
+    for reward in ("tdc", "vae"):
+        out = tmp_path / reward
+        m = run_agent("tiny8", ds, reward, 1, TASK, params, demos, encoders[reward], out / "model.zip", out / "rep")
+        assert m["best"]["max_checkpoint"] >= 1  # checkpoints were paid: the two rewards had something to differ in
+        runs[reward] = (curves(out), load_model(out / "model.zip").policy.state_dict())
+    (tdc_curves, tdc), (vae_curves, vae) = runs["tdc"], runs["vae"]
+    assert tdc_curves == vae_curves and tdc.keys() == vae.keys()
+    assert all(torch.equal(tdc[k], vae[k]) for k in tdc)
 
 
 @pytest.mark.parametrize("goal_frame", [False, True])
@@ -267,8 +295,8 @@ def test_a_time_limit_end_is_bootstrapped_or_terminal(world, truncation):
 @pytest.mark.parametrize(
     "policy",
     [dict(net="paper", channels=[4, 4, 8], hidden=16), dict(goal_input="gru", goal_norm="unit"),
-     dict(view="egocentric"), dict(action_floor=0.2)],
-    ids=["paper-net", "gru-unit-goal", "egocentric", "action-floor"],
+     dict(view="egocentric"), dict(action_floor=0.2), dict(goal_input="none")],
+    ids=["paper-net", "gru-unit-goal", "egocentric", "action-floor", "no-goal"],
 )  # fmt: skip
 def test_each_policy_option_trains_through_the_stage_reproducibly(world, tmp_path, policy):
     params = TINY.model_copy(
@@ -445,7 +473,7 @@ def test_bad_agent_params_fail_at_load_naming_the_key():
         ({"datasets": ["maze16"]}, r"agent\.datasets: \['maze16'\] not in datasets"),
         ({"policy": {"net": "mlp"}}, r"agent\.policy\.net = 'mlp': must be 'patch', 'conv' or 'paper'"),
         ({"policy": {"net": "paper", "channels": [8, 8]}}, r"agent\.policy\.channels = \[8, 8\]: net paper takes 3"),
-        ({"policy": {"goal_input": "film"}}, r"agent\.policy\.goal_input = 'film': must be 'concat' or 'gru'"),
+        ({"policy": {"goal_input": "film"}}, r"agent\.policy\.goal_input = 'film': must be 'concat', 'gru' or 'none'"),
         ({"truncation": "cut"}, r"agent\.truncation = 'cut': must be 'bootstrap' or 'terminal'"),
         ({"lr": 1e-3}, r"agent: unknown key\(s\) \['lr'\]"),
     ]:
@@ -453,6 +481,13 @@ def test_bad_agent_params_fail_at_load_naming_the_key():
         raw["agent"].update(change)
         with pytest.raises(ParamsError, match=message):
             parse_params(raw)
+    state_without_goal = {
+        **good,
+        "task": {"observe_state": True},
+        "agent": {**good["agent"], "policy": {"goal_input": "none"}},
+    }
+    with pytest.raises(ParamsError, match=r"task\.observe_state = true and agent\.policy\.goal_input = 'none'"):
+        parse_params(state_without_goal)
 
 
 def test_a_missing_or_wrong_encoder_fails_before_any_training(world, tmp_path):

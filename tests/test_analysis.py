@@ -7,7 +7,13 @@ import pytest
 from tiny import write_demos, write_encoder
 
 from stages.analysis import (
-    REPRESENTATIONS, correlations, distance_matrices, maze_states, run_analysis, state_separation, triangle_fraction,
+    REPRESENTATIONS,
+    correlations,
+    distance_matrices,
+    maze_states,
+    run_analysis,
+    state_separation,
+    triangle_fraction,
 )  # fmt: skip
 from stages.encoders import EncoderFileError
 from stages.pairs import run_pairs

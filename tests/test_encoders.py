@@ -192,7 +192,11 @@ def test_save_load_identical_embeddings(tmp_path):
         with torch.no_grad():
             direct = net.embed(torch.from_numpy(obs)).numpy()
         save_encoder(tmp_path / f"{cfg.kind}.pt", net, cfg, {"note": "test"})
+        torch.manual_seed(1)
         enc = load_encoder(tmp_path / f"{cfg.kind}.pt")
+        loaded_after = torch.rand(3)
+        torch.manual_seed(1)
+        assert torch.equal(loaded_after, torch.rand(3))  # loading leaves the random stream where it was
         assert enc.config == cfg and enc.info == {"note": "test"}
         # The loaded network convolves with oneDNN's direct kernel, its batch norms folded into the
         # convolutions (`files.for_inference`): the same function, up to float rounding.

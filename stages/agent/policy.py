@@ -34,6 +34,9 @@ Shapes (B observations, W = grid size, d = embedding size):
              grid features multiplicatively. The state is set from the goal at every step, so nothing
              recurs and PPO needs no recurrent buffer; the projection gives VAE (d = 32) and TDC (d = 256)
              agents the same width.
+    goal_input "none": out = grid features; the goal is not an input (a control: the checkpoint reward
+             alone, so that what the goal embedding adds shows against it). Under the paper's τ both
+             encoders pay the same states, so a TDC and a VAE agent of one seed are then the same run.
 
 Why one-hot and matrix products: a one-hot code fed to a linear map is the same as `nn.Embedding`, but
 its backward pass is far cheaper on a CPU (no scatter-add); a stride-2 convolution is a linear map of
@@ -65,7 +68,7 @@ from stages.world.maze import DIR_TO_VEC, OBJ_AGENT
 OFFSETS = (0, VOCAB[0], VOCAB[0] + VOCAB[1])
 ONE_HOT = sum(VOCAB)
 NETS = ("patch", "conv", "paper")
-GOAL_INPUTS = ("concat", "gru")
+GOAL_INPUTS = ("concat", "gru", "none")
 GOAL_NORMS = ("none", "unit")
 VIEWS = ("grid", "egocentric")
 #: Each net's widths and hidden size where params leave them unset (None).
@@ -166,7 +169,9 @@ class GridGoalExtractor(BaseFeaturesExtractor):
         size = view_side(grid.shape[1], view)
         if size % 4:
             raise ValueError(f"grid side {size} (view {view!r}): two halvings need a multiple of 4")
-        has_goal = "goal" in observation_space.spaces
+        has_goal = "goal" in observation_space.spaces and goal_input != "none"
+        if goal_input == "none" and "state" in observation_space.spaces:
+            raise ValueError("goal_input 'none' with a state embedding: the state is read beside the goal only")
         #: Frames one-hot side by side in each cell: the grid, and the goal frame where observed.
         self.frames = ("grid", "goal_frame") if "goal_frame" in observation_space.spaces else ("grid",)
         planes = ONE_HOT * len(self.frames)

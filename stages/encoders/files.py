@@ -105,7 +105,10 @@ def load_encoder(
         raise EncoderFileError(f"{path}: encoder file version {metadata.get('version')}, this code reads {VERSION}")
     try:
         cfg = NetConfig(**json.loads(metadata["config"]))
-        network = build_network(cfg)
+        # The file's weights replace the initial ones, whose draws must not move the caller's random
+        # stream: an agent loads its encoder again, for the held-out plays, after PPO is seeded.
+        with torch.random.fork_rng(devices=[]):
+            network = build_network(cfg)
         network.load_state_dict(state)  # strict: every weight present, every shape right
         info = json.loads(metadata.get("info", "{}"))
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
