@@ -36,7 +36,7 @@ Shapes (B observations, W = grid size, d = embedding size):
              agents the same width.
     goal_input "none": out = grid features; the goal is not an input (a control: the checkpoint reward
              alone, so that what the goal embedding adds shows against it). Under the paper's τ both
-             encoders pay the same states, so a TDC and a VAE agent of one seed are then the same run.
+             encoders pay the same states, so unshaped TDC and VAE agents of one seed are then one run.
 
 Why one-hot and matrix products: a one-hot code fed to a linear map is the same as `nn.Embedding`, but
 its backward pass is far cheaper on a CPU (no scatter-add); a stride-2 convolution is a linear map of
