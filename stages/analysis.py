@@ -51,7 +51,7 @@ from stages.params import AnalysisParams, DatasetParams, load_params, stage_pars
 from stages.paths import DatasetPaths
 from stages.plots import BLUE, GREEN, ORANGE, Panel, Series, line_panels, trajectories_png
 from stages.records import Frames, read_frames, read_mazes, read_pairs
-from stages.world.maze import OBJ_AGENT, OBJ_EMPTY, OBJ_GOAL, with_agent
+from stages.world.maze import OBJ_AGENT, OBJ_EMPTY, walkable, with_agent
 
 BASE = (*KINDS, "raw")  # every encoder's embedding, and the frame's own pixels
 CENTRED = "_centred"
@@ -149,7 +149,7 @@ def maze_states(start: np.ndarray, video: np.ndarray) -> np.ndarray:
     way with the doors as at the start (`start`, its first frame), and each frame of its video."""
     floor = start.copy()
     floor[floor[..., 0] == OBJ_AGENT] = (OBJ_EMPTY, 0, 0)
-    cells = np.argwhere((floor[..., 0] == OBJ_EMPTY) | (floor[..., 0] == OBJ_GOAL))
+    cells = np.argwhere(walkable(floor))
     states = np.concatenate([with_agent(floor, cells), video])
     return np.unique(states.reshape(len(states), -1), axis=0).reshape(-1, *states.shape[1:])
 

@@ -50,11 +50,11 @@ def world(demos_dirs, tmp_path_factory):
     return out
 
 
-def train(world, tmp_path, reward, size=8, params=TINY, **kw):
+def train(world, tmp_path, reward, size=8, params=TINY, every=4, **kw):
     ds, demos, encoders = world[size]
     out = tmp_path / reward
-    encoder = encoders.get(reward)
-    return run_agent(f"tiny{size}", ds, reward, 4, TASK, params, demos, encoder, out / "model.zip", out / "rep", **kw)
+    model, report = out / "model.zip", out / "rep"
+    return run_agent(f"tiny{size}", ds, reward, every, TASK, params, demos, encoders.get(reward), model, report, **kw)
 
 
 @pytest.mark.parametrize("reward", REWARDS)
@@ -143,11 +143,10 @@ def test_with_no_goal_input_the_extractor_reads_the_grid_alone():
 def test_with_no_goal_input_tdc_and_vae_agents_of_one_seed_are_the_same_run(world, tmp_path):
     """Both tiny encoders pay a checkpoint in its own state alone, so the reward does not tell them apart."""
     params = TINY.model_copy(update=dict(policy=TINY.policy.model_copy(update={"goal_input": "none"})))
-    ds, demos, encoders = world[8]
     runs = {}
     for reward in ("tdc", "vae"):
         out = tmp_path / reward
-        m = run_agent("tiny8", ds, reward, 1, TASK, params, demos, encoders[reward], out / "model.zip", out / "rep")
+        m = train(world, tmp_path, reward, params=params, every=1)
         assert m["best"]["max_checkpoint"] >= 1  # checkpoints were paid: the two rewards had something to differ in
         runs[reward] = (curves(out), load_model(out / "model.zip").policy.state_dict())
     (tdc_curves, tdc), (vae_curves, vae) = runs["tdc"], runs["vae"]

@@ -17,7 +17,17 @@ import numpy as np
 from stages.errors import BadFileError, MissingFileError
 from stages.records import Frames, read_frames, read_mazes, select_mazes
 from stages.task.cache import state_keys
-from stages.world.maze import DIR_TO_VEC, MAX_DOORS, OBJ_AGENT, OBJ_DOOR, OBJ_EMPTY, OBJ_GOAL, read_pose, with_agent
+from stages.world.maze import (
+    DIR_TO_VEC,
+    MAX_DOORS,
+    OBJ_AGENT,
+    OBJ_DOOR,
+    OBJ_EMPTY,
+    agent_poses,
+    read_pose,
+    walkable,
+    with_agent,
+)
 
 
 def start_room_states(seq: MazeSequence, m: int, whole_room: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -32,18 +42,18 @@ def start_room_states(seq: MazeSequence, m: int, whole_room: bool = True) -> tup
     floor = seq.start_obs[m].copy()
     (sx, sy), w = seq.start_pos[m], seq.size
     floor[sx, sy] = (OBJ_EMPTY, 0, 0)
-    walkable = (floor[..., 0] == OBJ_EMPTY) | (floor[..., 0] == OBJ_GOAL)
+    open_cells = walkable(floor)
     seen, todo = {(int(sx), int(sy))}, [(int(sx), int(sy))] if whole_room else []
     while todo:  # flood fill, a room has at most W² cells
         x, y = todo.pop()
         for dx, dy in DIR_TO_VEC.tolist():
             nxt = (x + dx, y + dy)
-            if 0 <= nxt[0] < w and 0 <= nxt[1] < w and walkable[nxt] and nxt not in seen:
+            if 0 <= nxt[0] < w and 0 <= nxt[1] < w and open_cells[nxt] and nxt not in seen:
                 seen.add(nxt)
                 todo.append(nxt)
     cells = np.array(sorted(seen), dtype=np.int64)
     frames = with_agent(floor, cells)
-    cells, direction = np.repeat(cells, 4, axis=0), np.tile(np.arange(4, dtype=np.int64), len(cells))  # its order
+    cells, direction = agent_poses(cells)  # the frames' order
     keys = state_keys(np.full(len(cells), m), np.zeros(len(cells), np.int64), cells, direction, w)
     return keys, frames
 

@@ -86,11 +86,20 @@ class MazeLayout:
         return grid
 
 
+def walkable(frame: np.ndarray) -> np.ndarray:
+    """bool[W, W]: the cells an agent may stand on (floor and the goal; doors aside)."""
+    return (frame[..., 0] == OBJ_EMPTY) | (frame[..., 0] == OBJ_GOAL)
+
+
+def agent_poses(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cells int64[4·N, 2], direction int64[4·N]): each of `cells` (int[N, 2]) facing each way in turn."""
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    return np.repeat(cells, 4, axis=0), np.tile(np.arange(4, dtype=np.int64), len(cells))
+
+
 def with_agent(floor: np.ndarray, cells: np.ndarray) -> np.ndarray:
-    """uint8[4·N, W, W, 3]: the frame `floor` (no agent on it) with the agent on each of `cells`
-    (int[N, 2]) facing each of the four directions in turn."""
-    cells = np.repeat(np.asarray(cells, dtype=np.int64).reshape(-1, 2), 4, axis=0)
-    direction = np.tile(np.arange(4, dtype=np.int64), len(cells) // 4)
+    """uint8[4·N, W, W, 3]: the frame `floor` (no agent on it) with the agent in each of `agent_poses(cells)`."""
+    cells, direction = agent_poses(cells)
     frames = np.repeat(floor[None], len(cells), axis=0)
     frames[np.arange(len(cells)), cells[:, 0], cells[:, 1]] = np.stack(
         [np.full(len(cells), OBJ_AGENT), np.full(len(cells), COLOR_RED), direction], axis=1
