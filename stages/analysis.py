@@ -144,14 +144,16 @@ def pair_set_figures(emb: Embedded, frames: Frames, first_frame: np.ndarray, a: 
     return out
 
 
-def maze_states(start: np.ndarray, video: np.ndarray) -> np.ndarray:
+def maze_states(start: np.ndarray, video: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct frames of one maze that an agent can show: on each floor or goal cell facing any
-    way with the doors as at the start (`start`, its first frame), and each frame of its video."""
+    way with the doors as at the start (`start`, its first frame), and each frame of its video; and
+    each video frame's row among them, so that the video's steps need no second embedding."""
     floor = start.copy()
     floor[floor[..., 0] == OBJ_AGENT] = (OBJ_EMPTY, 0, 0)
     cells = np.argwhere(walkable(floor))
     states = np.concatenate([with_agent(floor, cells), video])
-    return np.unique(states.reshape(len(states), -1), axis=0).reshape(-1, *states.shape[1:])
+    unique, row = np.unique(states.reshape(len(states), -1), axis=0, return_inverse=True)
+    return unique.reshape(-1, *states.shape[1:]), row.reshape(-1)[len(states) - len(video) :]
 
 
 def state_separation(frames: Frames, first_frame: np.ndarray, lengths: np.ndarray, mazes: np.ndarray, encoders) -> dict:
@@ -160,17 +162,16 @@ def state_separation(frames: Frames, first_frame: np.ndarray, lengths: np.ndarra
     distance between consecutive frames for scale. With τ below the smallest, the reward pays a
     checkpoint's exact state alone, whichever the encoder."""
     videos = [frames.obs[first_frame[m] : first_frame[m] + lengths[m]] for m in mazes]
-    states = [maze_states(v[0], v) for v in videos]
+    states, video_rows = zip(*(maze_states(v[0], v) for v in videos))
     out = {"mazes": len(mazes), "states": int(sum(len(s) for s in states))}
-    parts = states + videos  # one encoder call a kind; the videos again, in time order, for the steps
     for kind, encoder in encoders.items():
-        z = np.split(encoder(np.concatenate(parts)).astype(np.float64), np.cumsum([len(x) for x in parts])[:-1])
+        z = np.split(encoder(np.concatenate(states)).astype(np.float64), np.cumsum([len(s) for s in states])[:-1])
         closest = np.inf
-        for zs in z[: len(states)]:
+        for zs in z:
             zs = torch.from_numpy(zs)
             d = torch.cdist(zs, zs, compute_mode="donot_use_mm_for_euclid_dist")  # exact, not via the Gram matrix
             closest = min(closest, float(d.fill_diagonal_(float("inf")).min()))
-        steps = [np.linalg.norm(np.diff(zv, axis=0), axis=1) for zv in z[len(states) :]]
+        steps = [np.linalg.norm(np.diff(zs[rows], axis=0), axis=1) for zs, rows in zip(z, video_rows)]
         out[kind] = {
             "closest_states": float(f"{closest:.6g}"),
             "consecutive_median": float(f"{np.median(np.concatenate(steps)):.6g}"),

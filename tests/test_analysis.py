@@ -117,7 +117,8 @@ def test_maze_states_are_every_pose_on_the_floor_and_every_video_frame_once(worl
     frames = read_frames(root / "demos/frames.parquet")
     first = read_mazes(root / "demos/mazes.parquet").first_frame.to_numpy()
     video = frames.obs[first[2] : first[3]]
-    states = maze_states(video[0], video)
+    states, rows = maze_states(video[0], video)
+    assert (states[rows] == video).all()  # each video frame's row among the states
     flat = states.reshape(len(states), -1)
     assert len(np.unique(flat, axis=0)) == len(states)  # distinct
     assert {v.tobytes() for v in video} <= {s.tobytes() for s in states}
