@@ -2,6 +2,7 @@
 
 import copy
 import json
+import tempfile
 import zipfile
 
 import numpy as np
@@ -75,6 +76,14 @@ def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
     assert m["timesteps"] == 256 and m["reward"] == reward and m["episodes"] > 0
     assert set(m["final"]) == {"mean_steps_per_maze", "max_checkpoint", "mazes_solved", "episode_return"}
     assert m["timing"]["rollout_seconds"] > 0 and m["timing"]["update_seconds"] > 0
+
+
+def test_a_run_leaves_nothing_in_the_temp_dir(world, tmp_path, monkeypatch):
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))  # where SB3 would make its logger's folder
+    train(world, tmp_path, "tdc")
+    assert list(temp.iterdir()) == []
 
 
 def test_sparse_policy_sees_the_grid_only_and_embedding_policies_the_goal(world):

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from tqdm import tqdm
 
 from stages import paper
@@ -423,6 +424,8 @@ def run_agent(
             resumed.restore_random_streams()  # last: building the model and env drew from them
         remaining = params.total_timesteps - model.num_timesteps
         if remaining > 0:
+            # SB3's own logger would make an empty SB3-<time> folder in the temp dir at every learn()
+            model.set_logger(Logger(folder=None, output_formats=[]))
             model.learn(remaining, callback=log, log_interval=None, reset_num_timesteps=False)
         spent = elapsed()
 
