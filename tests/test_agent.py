@@ -78,12 +78,13 @@ def test_each_reward_trains_and_writes_its_outputs(world, tmp_path, reward):
     assert m["timing"]["rollout_seconds"] > 0 and m["timing"]["update_seconds"] > 0
 
 
-def test_a_run_leaves_nothing_in_the_temp_dir(world, tmp_path, monkeypatch):
+def test_a_run_leaves_no_logger_folder_in_the_temp_dir(world, tmp_path, monkeypatch):
     temp = tmp_path / "temp"
     temp.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(temp))  # where SB3 would make its logger's folder
     train(world, tmp_path, "tdc")
-    assert list(temp.iterdir()) == []
+    # (torch's one shared torchinductor_<user> cache may appear here: its first optimizer imports dynamo)
+    assert list(temp.glob("SB3-*")) == []
 
 
 def test_sparse_policy_sees_the_grid_only_and_embedding_policies_the_goal(world):
