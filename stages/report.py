@@ -509,6 +509,7 @@ def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]
             key = (r["variant"], r["dataset"], r["reward"])
             best.setdefault(key, {})[r["seed"]] = r["max_checkpoint_best"]
             sooner.setdefault(key, {})[r["seed"]] = r.get("timesteps_to_best")
+    blind = {r["variant"] for r in rows if r.get("goal_input") == "none"}  # controls: the goal is no input
     lines = []
     for variant in sorted({v for v, _, reward in best if reward == "tdc"}):
         said = []
@@ -531,8 +532,10 @@ def seed_grid_reading(rows: list[dict], label: str, params: Params) -> list[str]
                     text += f", level in {len(level)} (the TDC there sooner in {first})"
             said.append(text)
         if said:
+            control = (" The policy does not see the checkpoint embedding: the encoder only pays the reward"
+                       " (a control for the goal input)." if variant in blind else "")  # fmt: skip
             lines.append(f"- **Agents, {label}, over seeds, variant `{variant}`** (best max checkpoint, mean). "
-                         + "; ".join(said) + ".")  # fmt: skip
+                         + "; ".join(said) + "." + control)  # fmt: skip
     return lines
 
 

@@ -20,13 +20,14 @@ from pathlib import Path
 from stages.agent.figure import curves_png
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
+from stages.params import ParamsError, read_params_file
 from stages.plots import Figure, Series, line_panels, palette
 
 COLUMNS = (
     "dataset", "reward", "variant", "seed", "timesteps", "max_checkpoint_best", "max_checkpoint_final",
     "steps_per_maze_final", "expert_steps_per_maze", "train_mazes_solved", "heldout_solved",
     "heldout_solved_sampled", "steps_per_second", "train_seconds", "model_md5", "encoder_md5", "heldout_steps_ratio",
-    "train_max_checkpoint", "train_max_checkpoint_sampled", "heldout_in_training", "timesteps_to_best",
+    "train_max_checkpoint", "train_max_checkpoint_sampled", "heldout_in_training", "timesteps_to_best", "goal_input",
 )  # fmt: skip
 #: The columns a run's identity is made of; the others are its results.
 KEYS = ("dataset", "reward", "variant", "seed")
@@ -104,6 +105,20 @@ def timesteps_to_best(curves: list[dict] | None, best: int | None) -> int | None
     return next(reached, None)
 
 
+def goal_input(folder: Path) -> str | None:
+    """How the run's policy took the checkpoint embedding (`agent.policy.goal_input` of the params.yaml the
+    run folder keeps); None for folders of before params.yaml or the option. "none" marks a control whose
+    encoder only pays the reward."""
+    path = folder / "params.yaml"
+    if not path.exists():
+        return None
+    try:
+        raw = read_params_file(path)
+    except ParamsError as e:
+        raise BadFileError(str(e)) from None
+    return ((raw or {}).get("agent") or {}).get("policy", {}).get("goal_input")
+
+
 def run_row(folder: Path) -> dict:
     """One run folder's row (None where its figure does not exist, e.g. before evaluation)."""
     run = _read(folder / "run.json")
@@ -138,6 +153,7 @@ def run_row(folder: Path) -> dict:
         train_max_checkpoint_sampled=(ev["train"]["sampled"]["max_checkpoint"] or {}).get("mean") if ev else None,
         heldout_in_training=heldout_in_training(agent, ev),
         timesteps_to_best=timesteps_to_best(curves, agent["best"]["max_checkpoint"]),
+        goal_input=goal_input(folder),
     )
     return row
 

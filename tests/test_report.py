@@ -126,6 +126,15 @@ def test_the_reading_of_a_seed_grid_compares_the_tdc_with_the_vae_seed_by_seed()
     assert "the TDC ahead in 1 of the 2 seeds both ran" in line and "level" not in line
 
 
+def test_a_seed_grid_control_without_the_goal_input_is_named_so():
+    params = load_params("params.yaml")
+    rows = [{"dataset": "maze16_10k", "reward": "tdc", "variant": v, "seed": 0, "max_checkpoint_best": 160,
+             "goal_input": g} for v, g in (("nogoal", "none"), ("ego", "concat"))]  # fmt: skip
+    goal_fed, control = seed_grid_reading(rows, "paper's budget", params)  # in the variants' order
+    assert "`nogoal`" in control and "does not see the checkpoint embedding" in control
+    assert "`ego`" in goal_fed and "does not see" not in goal_fed
+
+
 def test_a_seed_grid_level_at_the_best_says_which_got_there_sooner():
     params = load_params("params.yaml")
     rows = [{"dataset": "maze8_10k", "reward": r, "variant": "ego", "seed": k, "max_checkpoint_best": 23009,

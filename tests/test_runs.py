@@ -129,6 +129,18 @@ def test_a_run_in_the_older_flat_layout_gives_the_same_row_and_curves(experiment
     comparison_png(tmp_path / "flat", tmp_path / "comparison.png")  # reads the curves where they are
 
 
+def test_a_runs_goal_input_is_read_from_the_params_its_folder_keeps(experiment, tmp_path):
+    exp = tmp_path / "exp"
+    shutil.copytree(experiment / "tiny/tdc/seed1", exp / "control")
+    assert collect(exp)[0]["goal_input"] is None  # a folder of before params.yaml: unknown
+    (exp / "control/params.yaml").write_text("agent:\n  policy:\n    goal_input: none\n")
+    assert collect(exp)[0]["goal_input"] == "none"
+    assert read_runs(write_runs(exp))[0]["goal_input"] == "none"
+    (exp / "control/params.yaml").write_text("agent: [\n")
+    with pytest.raises(BadFileError, match=r"control/params\.yaml: not valid YAML"):
+        collect(exp)
+
+
 def test_bad_run_folders_name_the_file(experiment, tmp_path):
     with pytest.raises(MissingFileError, match="no run folder"):
         write_runs(tmp_path)
