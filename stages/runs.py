@@ -116,7 +116,7 @@ def goal_input(folder: Path) -> str | None:
         raw = read_params_file(path)
     except ParamsError as e:
         raise BadFileError(str(e)) from None
-    return ((raw or {}).get("agent") or {}).get("policy", {}).get("goal_input")
+    return (((raw or {}).get("agent") or {}).get("policy") or {}).get("goal_input")
 
 
 def run_row(folder: Path) -> dict:
