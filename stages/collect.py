@@ -29,6 +29,7 @@ from dvc.utils.serialize import parse_yaml
 from stages.atomic import atomic_path
 from stages.encoders.kinds import PAYING
 from stages.errors import BadFileError, run_cli
+from stages.params import raw_param
 from stages.paths import DatasetPaths
 from stages.runs import comparison_png, write_runs
 
@@ -66,15 +67,9 @@ def ran_with(lock: dict, params: dict, stage: str) -> bool:
     entry = lock.get("stages", {}).get(stage)
     if entry is None:
         return False
-    for key, value in entry.get("params", {}).get("params.yaml", {}).items():
-        node = params
-        for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
-                return False
-            node = node[part]
-        if node != value:
-            return False
-    return True
+    missing = object()  # a param the experiment's params.yaml lacks never matches
+    recorded = entry.get("params", {}).get("params.yaml", {})
+    return all(raw_param(params, key, missing) == value for key, value in recorded.items())
 
 
 def collect_run(sha: str, name: str, dataset: str, reward: str, variant: str, seed: int, out: Path) -> Path:

@@ -441,6 +441,17 @@ def build(section: type[Section], raw: Any, where: str = "") -> Any:
         raise ParamsError("; ".join(_messages(errors, section, prefix))) from None
 
 
+def raw_param(raw: Any, key: str, default: Any = None) -> Any:
+    """The value at dotted `key` (`agent.policy.goal_input`) of params as loaded, not validated (an older
+    params.yaml the schema may refuse); `default` where a section or the key is absent."""
+    node = raw
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return default
+        node = node[part]
+    return node
+
+
 def parse_params(raw: Any) -> Params:
     """Validate an already-loaded mapping (as read from params.yaml)."""
     return build(Params, raw)

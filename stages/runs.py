@@ -20,7 +20,7 @@ from pathlib import Path
 from stages.agent.figure import curves_png
 from stages.atomic import atomic_path
 from stages.errors import BadFileError, MissingFileError, run_cli
-from stages.params import ParamsError, read_params_file
+from stages.params import ParamsError, raw_param, read_params_file
 from stages.plots import Figure, Series, line_panels, palette
 
 COLUMNS = (
@@ -116,7 +116,7 @@ def goal_input(folder: Path) -> str | None:
         raw = read_params_file(path)
     except ParamsError as e:
         raise BadFileError(str(e)) from None
-    return (((raw or {}).get("agent") or {}).get("policy") or {}).get("goal_input")
+    return raw_param(raw, "agent.policy.goal_input")
 
 
 def run_row(folder: Path) -> dict:
